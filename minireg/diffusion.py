@@ -79,7 +79,8 @@ def q_sample(H0, t, schedule, gamma=0.1, generator=None, noise=None, gamma_trans
 def _posterior_twist(H0, Ht, t, schedule):
     lambda0 = schedule.extract("posterior_mean_coef1", t, Ht)[..., None]
     lambda1 = schedule.extract("posterior_mean_coef2", t, Ht)[..., None]
-    return lambda0 * se3_log(H0) + lambda1 * se3_log(Ht)  # Eq. 8 without the noise term
+    log_H0, log_Ht = se3_log(torch.stack(torch.broadcast_tensors(H0, Ht)))  # one call for both
+    return lambda0 * log_H0 + lambda1 * log_Ht  # Eq. 8 without the noise term
 
 
 def posterior_mean(H0, Ht, t, schedule):
@@ -107,8 +108,8 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
 
     ``H_0`` is estimated as ``f_theta(X_t, M) H_t`` (Eq. 11); the mean is Eq. 12. With
     ``deterministic=False`` the noise of Eq. 9 (scaled by ``gamma``, see :func:`posterior_sample`)
-    is added. At ``t = 1``, ``lambda_0 = 1`` and ``lambda_1 = beta_tilde = 0``: the step returns
-    ``f_theta H_1`` exactly.
+    is added. At ``t = 1``, ``lambda_0 = 1`` and ``lambda_1 = beta_tilde = 0`` (``alpha_bar_0 = 1``):
+    the step returns the estimate ``f_theta H_1`` itself, without the Log / Exp round trip.
 
     Args:
         surrogate_pred: ``(B, 4, 4)`` predicted ``H_{t->0}``.
@@ -116,7 +117,10 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
         t: int, the time of ``Ht``.
     """
     t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    twist = _posterior_twist(surrogate_pred @ Ht, Ht, t, schedule)  # Eq. 12
+    H0_hat = surrogate_pred @ Ht  # Eq. 11
+    if t.numel() and bool((t == 1).all()):
+        return H0_hat
+    twist = _posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
     if not deterministic:
         var = schedule.extract("posterior_variance", t, Ht)[..., None]
         twist = twist + var.sqrt() * _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot),
@@ -141,7 +145,8 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
     Args:
         surrogate: ``surrogate(X_t (B, N, 3), M (B, M, 3)) -> (B, 4, 4)`` predicting ``H_{t->0}``.
             If it has ``encode_model(M)``, the model features are computed once and passed as
-            ``model_features=`` at every step.
+            ``model_features=`` at every step; likewise ``encode_source(X)`` (what a rigid motion
+            of the source leaves unchanged, e.g. its kNN graph) as ``source_graph=``.
         source: ``(B, N, 3)`` centred source clouds (metres).
         model: ``(B, M, 3)`` model clouds (metres).
         schedule: the *inference* schedule (the paper builds a fresh 5-step cosine schedule).
@@ -163,6 +168,9 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
         kwargs = dict(surrogate_kwargs or {})
         if encode is not None:
             kwargs["model_features"] = encode(model)
+        encode_source = getattr(surrogate, "encode_source", None)
+        if encode_source is not None:  # X_t = H_t X is a rigid motion of X
+            kwargs["source_graph"] = encode_source(source)
         trajectory = [H]
         for t in range(schedule.T, 0, -1):
             pred = surrogate(transform_points(H, source), model, **kwargs)  # X_t = T(X, H_t)

@@ -14,7 +14,10 @@ Every map has a closed form with small-angle (and, for Log, near-pi) branches ch
 *and gradients* are finite everywhere: ``theta = 0`` exactly, ``theta = pi`` exactly and everything
 in between. ``so3_log`` goes through a unit quaternion picked by Shepperd's method, which stays
 accurate near pi where the ``arccos`` of the trace used by many codes loses half its digits.
-No Python loops and no batched 3x3 matmuls in the hot paths: each entry is written out.
+No Python loops and no batched 3x3 matmuls in the hot paths: each entry is written out. The hot
+paths also keep the tensor first in scalar arithmetic (``torch.rsub(x, 1)`` for ``1 - x``):
+``Tensor.__rsub__`` and ``__rtruediv__`` are Python wrappers that cost a few microseconds per call,
+which is most of the time at batch 1 (the reverse process).
 """
 
 
@@ -43,9 +46,10 @@ def _soa(x, k):
 
 
 def _blend(mask, a, b):
-    """``a`` where the float 0/1 ``mask`` is 1, else ``b``: exact if both are finite, and much
-    cheaper than ``torch.where`` on CPU. Callers keep both branches finite everywhere."""
-    return mask * a + (1 - mask) * b
+    """``a`` where the float 0/1 ``mask`` is 1, else ``b``: ``torch.lerp``, whose kernel is exact
+    at weights 0 and 1 (``start + w d`` below 1/2, ``end - (1 - w) d`` above) if both branches
+    are finite, and much cheaper than ``torch.where`` on CPU. Callers keep both finite."""
+    return torch.lerp(b, a, mask)
 
 
 def _cross(ax, ay, az, bx, by, bz):
@@ -82,11 +86,11 @@ def _coefficients(theta2):
     theta = torch.sqrt(theta2 + tiny)  # + 1 in the series branch keeps the closed form finite
     half = 0.5 * theta
     t2, s2 = theta2 * tiny, theta2 * small  # series arguments, zero (finite) where unused
-    A = _blend(tiny, 1 - t2 / 6 + t2 * t2 / 120, torch.sin(theta) / theta)
-    sinc_half = _blend(tiny, 1 - t2 / 24 + t2 * t2 / 1920, torch.sin(half) / half)
+    A = _blend(tiny, t2 * (t2 / 120 - 1 / 6) + 1, torch.sin(theta) / theta)
+    sinc_half = _blend(tiny, t2 * (t2 / 1920 - 1 / 24) + 1, torch.sin(half) / half)
     B = 0.5 * sinc_half * sinc_half  # 2 sin^2(t/2) / t^2: no cancellation
-    C = _blend(small, 1 / 6 - s2 / 120 + s2**2 / 5040 - s2**3 / 362880,
-               (1 - A) / (theta2 + small))  # (1 - A) / t^2 = (t - sin t) / t^3
+    C = _blend(small, s2 * (s2 * (s2 * (-1 / 362880) + 1 / 5040) - 1 / 120) + 1 / 6,
+               torch.rsub(A, 1) / (theta2 + small))  # (1 - A) / t^2 = (t - sin t) / t^3
     return A, B, C
 
 
@@ -97,9 +101,9 @@ def _exp_rows(x, y, z):
     Ax, Ay, Az = A * x, A * y, A * z
     Bx, By, Bz = B * x, B * y, B * z
     Bxx, Byy, Bzz, Bxy, Bxz, Byz = Bx * x, By * y, Bz * z, Bx * y, Bx * z, By * z
-    R = [1 - Byy - Bzz, Bxy - Az, Bxz + Ay,
-         Bxy + Az, 1 - Bxx - Bzz, Byz - Ax,
-         Bxz - Ay, Byz + Ax, 1 - Bxx - Byy]
+    R = [torch.rsub(Byy + Bzz, 1), Bxy - Az, Bxz + Ay,
+         Bxy + Az, torch.rsub(Bxx + Bzz, 1), Byz - Ax,
+         Bxz - Ay, Byz + Ax, torch.rsub(Bxx + Byy, 1)]
     return R, B, C
 
 
@@ -149,15 +153,15 @@ def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     dt = m00.dtype
     d0, d1, d2 = m21 - m12, m02 - m20, m10 - m01  # 4 w (x, y, z)
     s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21  # 4 xy, 4 xz, 4 yz
-    p0, p1 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22  # 4 w^2, 4 x^2
-    p2, p3 = 1 - m00 + m11 - m22, 1 - m00 - m11 + m22  # 4 y^2, 4 z^2
+    p0, p1 = m00 + m11 + m22 + 1, m00 - m11 - m22 + 1  # 4 w^2, 4 x^2
+    p2, p3 = m11 - m00 - m22 + 1, m22 - m00 - m11 + 1  # 4 y^2, 4 z^2
     p23 = torch.maximum(p2, p3)
     fw = (p0 >= torch.maximum(p1, p23)).to(dt)  # one-hot choice of the largest pivot
-    fx = (1 - fw) * (p1 >= p23).to(dt)
-    fy = (1 - fw - fx) * (p2 >= p3).to(dt)
-    fz = 1 - fw - fx - fy
+    fx = torch.rsub(fw, 1) * (p1 >= p23).to(dt)
+    fy = torch.rsub(fw + fx, 1) * (p2 >= p3).to(dt)
+    fz = torch.rsub(fw + fx + fy, 1)
     w = fw * p0 + fx * d0 + fy * d1 + fz * d2
-    sign = 1 - 2 * (w < 0).to(dt)  # w >= 0 gives |phi| <= pi
+    sign = torch.rsub((w < 0).to(dt), 1, alpha=2)  # 1 - 2 [w < 0]: w >= 0 gives |phi| <= pi
     w = sign * w
     vx = sign * (fw * d0 + fx * p1 + fy * s01 + fz * s02)
     vy = sign * (fw * d1 + fx * s01 + fy * p2 + fz * s12)
@@ -166,8 +170,9 @@ def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     s2 = vx * vx + vy * vy + vz * vz
     tiny = (s2 < (_TINY / 2) ** 2 * (s2 + w * w)).to(dt)
     s = torch.sqrt(s2 + tiny)
-    w_safe = w + (1 - tiny)  # w > 0 in the series branch; w = 0 at pi elsewhere
-    factor = _blend(tiny, 2 / w_safe * (1 - s2 / (3 * w_safe * w_safe)), 2 * torch.atan2(s, w) / s)
+    w_safe = w - tiny + 1  # w > 0 in the series branch; w = 0 at pi elsewhere
+    factor = _blend(tiny, torch.reciprocal(w_safe) * 2 * torch.rsub(s2 / (3 * w_safe * w_safe), 1),
+                    2 * torch.atan2(s, w) / s)
     return factor * vx, factor * vy, factor * vz, factor, w
 
 
@@ -238,8 +243,8 @@ def se3_log(H):
     theta2 = x * x + y * y + z * z
     small = (theta2 < _SMALL**2).to(theta2.dtype)
     t2 = theta2 * small  # series argument, zero where unused
-    D = _blend(small, 1 / 12 + t2 / 720 + t2**2 / 30240 + t2**3 / 1209600,
-               (1 - 0.5 * factor * w) / (theta2 + small))  # theta / 2 = factor |v| / 2
+    D = _blend(small, t2 * (t2 * (t2 / 1209600 + 1 / 30240) + 1 / 720) + 1 / 12,
+               torch.rsub(factor * w, 1, alpha=0.5) / (theta2 + small))  # theta/2 = factor |v|/2
     c1 = _cross(x, y, z, tx, ty, tz)  # phi x t
     c2 = _cross(x, y, z, *c1)  # phi x (phi x t)
     rx, ry, rz = (t - 0.5 * a + D * b for t, a, b in zip((tx, ty, tz), c1, c2))

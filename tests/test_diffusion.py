@@ -95,6 +95,9 @@ def test_reverse_step_estimates_H0_by_eq11():
                               reverse_step(pred, Ht, 3, s))
     torch.testing.assert_close(reverse_step(pred, Ht, 1, s, deterministic=False, generator=g), H0,
                                atol=2e-6, rtol=0)
+    for sched in (s, linear_schedule(200)):  # the t = 1 shortcut is Eq. 12 with lambda_0 = 1
+        torch.testing.assert_close(reverse_step(pred, Ht, 1, sched),
+                                   posterior_mean(pred @ Ht, Ht, 1, sched), atol=2e-6, rtol=0)
 
 
 @pytest.mark.parametrize("steps", [1, 2, 5, 50])

@@ -8,6 +8,7 @@ import torch
 from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_points
 from minireg.nets import DCP, RPMNet, build_surrogate
 from minireg.nets.common import (
+    _running_max,
     check_cloud,
     estimate_normals,
     gather,
@@ -91,6 +92,9 @@ def test_neighbour_max_value_and_gradient_equal_amax():
     (out1 * w).sum().backward()
     (out2 * w).sum().backward()
     torch.testing.assert_close(v1.grad, v2.grad)
+    with torch.no_grad():  # the inference paths (plain amax, running max) give the same values
+        assert torch.equal(neighbour_max(v1, idx), out1)
+        assert torch.equal(_running_max(v1, idx), out1)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -226,6 +230,20 @@ def test_cached_model_features_give_the_same_output(name):
 
 
 @pytest.mark.parametrize("name", NETS)
+def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name):
+    source, model, _ = make_pairs(B=2)
+    net = small_net(name).eval()
+    with torch.no_grad():
+        graph = net.encode_source(source)
+        for seed in range(3):
+            moved = transform_points(random_se3(2, 0.05, generator=torch.Generator().manual_seed(seed)),
+                                     source)
+            # equal up to float rounding of the recomputed PCA normals (0.02 mm seen)
+            torch.testing.assert_close(net(moved, model, source_graph=graph), net(moved, model),
+                                       atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("name", NETS)
 def test_batch_elements_and_point_order_are_independent(name):
     source, model, _ = make_pairs(B=2)
     net = small_net(name).eval()
@@ -293,12 +311,16 @@ def test_rpmnet_moved_source_geometry_is_the_rotated_cached_one():
     source, _, _ = make_pairs(B=2)
     net = small_net("rpmnet", radius=0.02)
     H = random_se3(2, 0.05, generator=torch.Generator().manual_seed(12))
-    offsets, ppf = net._geometry(source)
-    offsets_moved, ppf_moved = net._geometry(transform_points(H, source))
+    offsets, graph = net._geometry(source)
+    offsets_moved, graph_moved = net._geometry(transform_points(H, source))
     R = H[:, None, None, :3, :3]
     torch.testing.assert_close(offsets_moved, (R @ offsets.unsqueeze(-1)).squeeze(-1),
                                atol=1e-5, rtol=0)
-    torch.testing.assert_close(ppf_moved, ppf, atol=1e-3, rtol=0)
+    torch.testing.assert_close(graph_moved["ppf"], graph["ppf"], atol=1e-3, rtol=0)
+    assert torch.equal(graph_moved["idx"], graph["idx"])
+    # the reverse process reuses the graph of X for X_t: offsets recomputed, the rest kept
+    offsets_cached, _ = net._geometry(transform_points(H, source), graph)
+    torch.testing.assert_close(offsets_cached, offsets_moved, atol=1e-6, rtol=0)
 
 
 # ---------------------------------------------------------------- bad input
@@ -332,6 +354,10 @@ def test_bad_inputs_raise_value_errors_naming_the_argument(name):
     other = small_net("rpmnet" if name == "dcp" else "dcp")
     with pytest.raises(ValueError, match="'model_features' must be the dict"):
         net(source, model, model_features=other.encode_model(model))
+    with pytest.raises(ValueError, match="'source_graph' was computed for a cloud of shape"):
+        net(source, model, source_graph=net.encode_source(source[:, :20]))
+    with pytest.raises(ValueError, match="'source_graph' must be the dict"):
+        net(source, model, source_graph=other.encode_source(source))
 
 
 def test_other_bad_arguments():

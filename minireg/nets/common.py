@@ -70,6 +70,21 @@ def check_model_features(features, model, keys, owner):
     return features
 
 
+def check_source_graph(graph, source, owner):
+    """Check that ``graph`` came from ``owner.encode_source`` of a cloud shaped like ``source``.
+
+    The graph holds what a rigid motion leaves unchanged (neighbour indices, and for RPMNet the
+    point-pair features), so it stays valid for every ``X_t = H_t X`` of the reverse process; it
+    cannot tell a moved copy of the cloud from a different cloud with the same shape.
+    """
+    if not isinstance(graph, dict) or graph.get("net") != owner:
+        raise ValueError(f"'source_graph' must be the dict returned by {owner}.encode_source")
+    if tuple(graph["idx"].shape[:2]) != tuple(source.shape[:2]):
+        raise ValueError(f"'source_graph' was computed for a cloud of shape "
+                         f"{tuple(graph['idx'].shape[:2])} (B, N), not {tuple(source.shape[:2])}")
+    return graph
+
+
 def knn(points, k):
     """Indices of the ``k`` nearest neighbours of every point, itself included.
 
@@ -96,13 +111,33 @@ def gather(values, idx):
     return flat.view(*idx.shape, C)
 
 
+#: Above this many gathered entries (``B Q k C``, 8 MB of float32) the inference path of
+#: :func:`neighbour_max` keeps a running max over the ``k`` neighbours instead of materialising them
+#: (5x faster at batch 32, 3x slower at batch 1, where the ``k`` extra calls dominate).
+_GATHER_LIMIT = 1 << 21
+
+
+def _running_max(values, idx):
+    """``gather(values, idx).amax(2)`` one neighbour column at a time, in two ``(B Q, C)`` buffers."""
+    B, N, C = values.shape
+    flat = values.reshape(B * N, C)
+    rows = (idx + torch.arange(B, device=idx.device).view(B, 1, 1) * N).reshape(-1, idx.shape[-1])
+    rows = rows.t().contiguous()  # (k, B Q): one contiguous index list per neighbour rank
+    out, buf = flat.index_select(0, rows[0]), flat.new_empty(rows.shape[1], C)
+    for column in rows[1:]:
+        torch.maximum(out, torch.index_select(flat, 0, column, out=buf), out=out)
+    return out.view(*idx.shape[:2], C)
+
+
 def neighbour_max(values, idx):
     """Channel-wise max over neighbourhoods, ``max_j values[b, idx[b, i, j], c]``.
 
-    Same value as ``gather(values, idx).amax(2)``, but the ``(B, Q, k, C)`` tensor exists only
-    inside ``no_grad`` to find the arg-max; the differentiable part gathers ``(B, Q, C)`` entries,
-    so the backward pass is a small scatter instead of a pass over all edges. The gradient goes to
-    one arg-max neighbour (``amax`` would split it between ties).
+    Without autograd (inference) this is ``gather(values, idx).amax(2)``, or for large inputs
+    a running max over the neighbours (``_GATHER_LIMIT``). With autograd the
+    ``(B, Q, k, C)`` tensor exists only inside ``no_grad`` to find the arg-max; the differentiable
+    part gathers ``(B, Q, C)`` entries, so the backward pass is a small scatter instead of a pass
+    over all edges. The gradient goes to one arg-max neighbour (``amax`` would split it between
+    ties). ``amax`` is ~6x faster than ``max(...).indices`` on CPU, hence the two paths.
 
     Args:
         values: ``(B, N, C)``.
@@ -110,6 +145,10 @@ def neighbour_max(values, idx):
     Returns:
         ``(B, Q, C)``.
     """
+    if not (torch.is_grad_enabled() and values.requires_grad):
+        if idx.numel() * values.shape[-1] >= _GATHER_LIMIT:
+            return _running_max(values, idx)
+        return gather(values, idx).amax(dim=2)
     with torch.no_grad():
         # ``max(...).indices``: ``argmax`` over a non-last dim is several times slower on CPU
         best = idx.gather(2, gather(values, idx).max(dim=2).indices)  # (B, Q, C) indices into N

@@ -26,6 +26,7 @@ from minireg.nets.common import (
     check_cloud,
     check_model_features,
     check_pair,
+    check_source_graph,
     knn,
     mlp,
     neighbour_max,
@@ -61,9 +62,13 @@ class DGCNN(nn.Module):
         self.project = mlp([sum(channels), emb_dims])
         self.k, self.dynamic_graph = k, dynamic_graph
 
-    def forward(self, points):
-        """``points (B, N, 3)`` (scaled coordinates) -> ``(B, N, emb_dims)``."""
-        idx = knn(points, self.k)
+    def forward(self, points, idx=None):
+        """``points (B, N, 3)`` (scaled coordinates) -> ``(B, N, emb_dims)``.
+
+        ``idx``: the coordinate kNN graph ``(B, N, k)`` if already known (it is rigid-invariant).
+        """
+        if idx is None:
+            idx = knn(points, self.k)
         h, outs = points, []
         for i, conv in enumerate(self.convs):
             if self.dynamic_graph and i > 0:
@@ -162,13 +167,22 @@ class DCP(nn.Module):
                 "memory": self.transformer.encode(features),
                 "self_attended": self.transformer.decode_self(features)}
 
-    def forward(self, source, model, model_features=None):
+    def encode_source(self, source):
+        """``source (B, N, 3)`` -> its coordinate kNN graph ``{"idx": (B, N, k)}``, for every
+        rigidly moved ``X_t`` of the reverse process (``source_graph=``; see
+        :func:`~minireg.nets.common.check_source_graph`)."""
+        check_cloud(source, "source", self.k, self._dtype())
+        return {"net": _NET, "idx": knn(source * self.coord_scale, self.k)}
+
+    def forward(self, source, model, model_features=None, source_graph=None):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
 
         Args:
             source: ``(B, N, 3)`` metres (the moving cloud ``X_t``).
             model: ``(B, M, 3)`` metres.
             model_features: optional output of :meth:`encode_model` for this ``model``.
+            source_graph: optional output of :meth:`encode_source` for this cloud or a rigidly
+                moved copy of it.
         Returns:
             ``(B, 4, 4)`` rigid transforms (float, device of the inputs).
         """
@@ -176,8 +190,9 @@ class DCP(nn.Module):
         if model_features is None:
             model_features = self.encode_model(model)
         check_model_features(model_features, model, ("features", "memory", "self_attended"), _NET)
+        idx = None if source_graph is None else check_source_graph(source_graph, source, _NET)["idx"]
         tf = self.transformer
-        src = self.dgcnn(source * self.coord_scale)  # (B, N, d)
+        src = self.dgcnn(source * self.coord_scale, idx)  # (B, N, d)
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb = src + tf.decode_cross(tf.decode_self(src), model_features["memory"])
         mod_emb = model_features["features"] + tf.decode_cross(

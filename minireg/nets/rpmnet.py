@@ -31,7 +31,9 @@ from minireg.nets.common import (
     check_cloud,
     check_model_features,
     check_pair,
+    check_source_graph,
     estimate_normals,
+    gather,
     knn,
     mlp,
     point_pair_features,
@@ -39,6 +41,7 @@ from minireg.nets.common import (
 )
 
 _NET = "RPMNet"
+_LOG_FLOOR = -60.0  # smallest exponent kept in the Sinkhorn kernel (see _SinkhornMatch)
 
 
 class _SinkhornMatch(torch.autograd.Function):
@@ -56,7 +59,9 @@ class _SinkhornMatch(torch.autograd.Function):
     @staticmethod
     def forward(ctx, log_alpha, values, n_iters):
         shift = log_alpha.amax(dim=2, keepdim=True).clamp(min=0.0)  # (B, N, 1), cancels exactly
-        K = (log_alpha - shift).exp_()
+        # floor at exp(-60) ~ 1e-26 of the row's largest entry: below about exp(-87) float32
+        # stores denormals, whose exp and products run ~40x slower on x86 CPUs
+        K = (log_alpha - shift).clamp_(min=_LOG_FLOOR).exp_()
         slack = torch.exp(-shift)
         b = log_alpha.new_ones(log_alpha.shape[0], log_alpha.shape[2], 1)
         As, Bs = [], [b]
@@ -103,7 +108,8 @@ def sinkhorn_match(log_alpha, values, n_iters):
     column round ``b_j = 1 / ((K^T a)_j + 1)``. The per-row shift ``r_i = max(0, max_j
     log_alpha_ij)`` keeps ``K <= 1`` and cancels exactly (a row's scale is undone by its next
     normalisation), so each round is a matrix-vector product instead of a logsumexp, and ``P``
-    itself is never formed (``values = I`` returns it).
+    itself is never formed (``values = I`` returns it). Entries of ``K`` below ``exp(-60)`` are
+    raised to it: float32 would store them as denormals, which made the whole match ~3x slower.
 
     Args:
         log_alpha: ``(B, N, M)`` affinities.
@@ -199,19 +205,33 @@ class RPMNet(nn.Module):
     def _dtype(self):
         return self.features.prepool[0].weight.dtype
 
-    def _geometry(self, points):
-        """Scaled neighbourhood offsets ``(B, N, k, 3)`` and PPF ``(B, N, k, 4)`` of a cloud.
+    def _geometry(self, points, graph=None):
+        """Scaled neighbourhood offsets ``(B, N, k, 3)`` and the cloud's rigid-invariant graph.
 
-        Neighbours beyond ``radius`` are replaced by the point itself, whose offset and PPF are
-        zero (a ball query in kNN order; max pooling ignores the duplicates).
+        The graph is a dict with the kNN ``idx`` ``(B, N, k)``, the PPF ``(B, N, k, 4)`` and the
+        mask ``far`` ``(B, N, k, 1)`` of neighbours beyond ``radius``, which are replaced by the
+        point itself (zero offset and PPF: a ball query in kNN order; max pooling ignores the
+        duplicates). Given a ``graph`` (of this cloud or a rigidly moved copy) only the offsets
+        are computed.
         """
         scaled = points * self.coord_scale
+        if graph is not None:
+            offsets = gather(scaled, graph["idx"]) - scaled.unsqueeze(2)
+            return offsets.masked_fill(graph["far"], 0.0), graph
         idx = knn(scaled, self.k)
         offsets, ppf = point_pair_features(scaled, estimate_normals(scaled, idx), idx)
+        far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
         if self._config["radius"] is not None:
-            far = ppf[..., 3:] > self._config["radius"] * self.coord_scale  # (B, N, k, 1)
+            far = ppf[..., 3:] > self._config["radius"] * self.coord_scale
             offsets, ppf = offsets.masked_fill(far, 0.0), ppf.masked_fill(far, 0.0)
-        return offsets, ppf
+        return offsets, {"net": _NET, "idx": idx, "ppf": ppf, "far": far}
+
+    def encode_source(self, source):
+        """What a rigid motion of ``source (B, N, 3)`` leaves unchanged, for every ``X_t`` of the
+        reverse process (``source_graph=``): the kNN ``idx``, ``ppf`` and ``far`` of
+        :meth:`_geometry` (see :func:`~minireg.nets.common.check_source_graph`)."""
+        check_cloud(source, "source", self.k, self._dtype())
+        return self._geometry(source)[1]
 
     def encode_model(self, model):
         """Everything that depends only on the model cloud.
@@ -227,11 +247,11 @@ class RPMNet(nn.Module):
         """
         check_cloud(model, "model", self.k, self._dtype())
         scaled = model * self.coord_scale
-        offsets, ppf = self._geometry(model)
-        return {"net": _NET, "model": model, "features": self.features(scaled, offsets, ppf),
+        offsets, graph = self._geometry(model)
+        return {"net": _NET, "model": model, "features": self.features(scaled, offsets, graph["ppf"]),
                 "pool": self.annealing.pool(scaled, 1)}
 
-    def forward(self, source, model, model_features=None, num_iter=None):
+    def forward(self, source, model, model_features=None, num_iter=None, source_graph=None):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
 
         Args:
@@ -240,6 +260,8 @@ class RPMNet(nn.Module):
             model_features: optional output of :meth:`encode_model` for this ``model``.
             num_iter: inner iterations; default ``num_iter_train`` in training mode, else
                 ``num_iter_eval``.
+            source_graph: optional output of :meth:`encode_source` for this cloud or a rigidly
+                moved copy of it.
         Returns:
             ``(B, 4, 4)`` rigid transforms, the estimate of the last iteration (each iteration
             solves for the full transform from the original source, i.e. the composition).
@@ -252,7 +274,10 @@ class RPMNet(nn.Module):
         if model_features is None:
             model_features = self.encode_model(model)
         check_model_features(model_features, model, ("features", "pool"), _NET)
-        offsets, ppf = self._geometry(source)  # rigid-invariant up to rotation: computed once
+        if source_graph is not None:
+            check_source_graph(source_graph, source, _NET)
+        offsets, graph = self._geometry(source, source_graph)  # once per call: rigid-invariant
+        ppf = graph["ppf"]  # up to the offsets' rotation
         grad = torch.is_grad_enabled()
         H = None
         for it in range(num_iter):

@@ -2,7 +2,9 @@
 
 Measures, for each surrogate: one surrogate call (model features cached), a full registration for
 1..5 reverse steps (the paper's Fig. 3 table), and the reverse-process bookkeeping (Exp/Log,
-transforming the source) as a share of the surrogate calls it makes.
+transforming the source) as a share of the surrogate calls it makes. The bookkeeping is timed
+directly, as the 5-step loop around a surrogate that returns a fixed pose; the difference between
+the full run and its network calls is printed as a (noisier) cross-check.
 
     python tests/benchmarks/bench_register.py [--repeats 20] [--checkpoints] [--out FILE]
 """
@@ -26,33 +28,52 @@ def median_time(fn, repeats):
     return timed(fn, repeats, warmup=1)[0] / 1e3
 
 
+class ConstantSurrogate:
+    """Returns a fixed ``H_{t->0}``: ``register`` with it costs exactly its own bookkeeping."""
+
+    def __init__(self, H):
+        self.H = H
+
+    def __call__(self, source, model):
+        return self.H
+
+
 def bench(name, net, repeats, n_source=512, n_model=1024):
     g = torch.Generator().manual_seed(0)
     source = 0.05 * torch.randn(1, n_source, 3, generator=g)
     model = 0.05 * torch.randn(1, n_model, 3, generator=g)
     net.eval()
+    kw = reverse_kwargs(net, 5)  # the surrogate call as the 5-step registration makes it
     with torch.no_grad():
-        feats = net.encode_model(model)
+        feats, graph = net.encode_model(model), net.encode_source(source)
         step = median_time(lambda: net(source, model, model_features=feats), repeats)
+        step5 = median_time(lambda: net(source, model, model_features=feats, source_graph=graph,
+                                        **kw), repeats)
         uncached = median_time(lambda: net(source, model), repeats)
         encode = median_time(lambda: net.encode_model(model), repeats)
+        encode_src = median_time(lambda: net.encode_source(source), repeats)
+        H = net(source, model)
     row = {"surrogate_step_ms": 1e3 * step, "surrogate_step_uncached_ms": 1e3 * uncached,
-           "encode_model_ms": 1e3 * encode, "register_ms": {}}
+           "surrogate_step_in_reverse_ms": 1e3 * step5, "encode_model_ms": 1e3 * encode,
+           "encode_source_ms": 1e3 * encode_src, "register_ms": {}}
     for steps in range(1, 6):
         s = cosine_schedule(steps)
         row["register_ms"][steps] = 1e3 * median_time(
             lambda s=s, n=steps: register(net, source, model, s,
                                           surrogate_kwargs=reverse_kwargs(net, n)), repeats)
-    five = row["register_ms"][5] / 1e3
-    with torch.no_grad():  # the surrogate call as the 5-step registration makes it
-        kw = reverse_kwargs(net, 5)
-        step5 = median_time(lambda: net(source, model, model_features=feats, **kw), repeats)
-    row["surrogate_step_in_reverse_ms"] = 1e3 * step5
-    overhead = five - encode - 5 * step5
-    row["bookkeeping_share_of_surrogate_calls"] = overhead / (5 * step + encode)
-    print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms (uncached {uncached * 1e3:.1f}), "
-          f"5-step register {row['register_ms'][5]:.1f} ms, bookkeeping "
-          f"{100 * row['bookkeeping_share_of_surrogate_calls']:+.1f}% of surrogate time")
+    # bookkeeping measured directly: the same 5-step loop around a surrogate that costs nothing
+    bookkeeping = median_time(lambda: register(ConstantSurrogate(H), source, model,
+                                               cosine_schedule(5)), repeats)
+    network = 5 * step5 + encode + encode_src
+    row["bookkeeping_ms"] = 1e3 * bookkeeping
+    row["bookkeeping_share_of_surrogate_calls"] = bookkeeping / network
+    # cross-check (noisy: a difference of medians): what the full run spends beyond the calls
+    row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - network) / network
+    print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms ({step5 * 1e3:.1f} as called in the "
+          f"reverse process, uncached {uncached * 1e3:.1f}), 5-step register "
+          f"{row['register_ms'][5]:.1f} ms, bookkeeping {bookkeeping * 1e3:.2f} ms = "
+          f"{100 * row['bookkeeping_share_of_surrogate_calls']:.1f}% of the surrogate calls "
+          f"(residual of the full run {100 * row['residual_share_of_surrogate_calls']:+.1f}%)")
     return row
 
 
