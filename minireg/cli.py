@@ -109,8 +109,12 @@ def cmd_eval(args):
     name = label[args.dataset]
     print(f"evaluating {len(methods)} methods on {len(samples)} {name} test pairs")
     t0 = time.perf_counter()
-    result = evaluate(methods, samples, progress=not args.quiet)
+    result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
     print(table({name: result}))
+    if args.batch_size > 1:
+        stacked = [m for m, b in result.batch_sizes.items() if b > 1]
+        print(f"ms: time per pair; {', '.join(stacked)} ran {args.batch_size} pairs per call "
+              "(throughput), the others one pair per call (latency)")
     if args.per_object:
         print(table({name: result}, per_object=True))
     if args.update_cards:
@@ -187,6 +191,8 @@ def build_parser():
     e.add_argument("--methods", nargs="*", default=None, help="row names to run (default: all)")
     e.add_argument("--no-baselines", action="store_true")
     e.add_argument("--limit", type=int, default=None)
+    e.add_argument("--batch-size", type=int, default=1,
+                   help="pairs per call for the learned methods (time per pair = throughput)")
     e.add_argument("--per-object", action="store_true")
     e.add_argument("--out", default=None, help="save per-instance results as JSON")
     e.add_argument("--quiet", action="store_true")

@@ -1,7 +1,8 @@
 """Evaluation harness: run registration methods on samples, collect errors, render Table 1.
 
-``evaluate(methods, samples)`` runs every method on every sample, one pair at a time, times each
-call with ``time.perf_counter`` and stores per-instance errors (:func:`minireg.metrics.pose_errors`)
+``evaluate(methods, samples)`` runs every method on every sample, one pair at a time (or, with
+``batch_size``, stacks of pairs for methods that take them), times each call with
+``time.perf_counter`` and stores per-instance errors (:func:`minireg.metrics.pose_errors`)
 in an :class:`EvalResult`, which saves to / loads from JSON. ``table(results)`` renders the paper's
 Table 1 layout: one row per method, one column block per dataset with the fractions below 5 and
 10 deg, 1 and 2 cm, and the mean time per pair in ms.
@@ -54,12 +55,14 @@ class EvalResult:
             where an error is undefined (no diameter, a non-finite prediction).
         poses: ``{method: [H_hat as 16 row-major floats per instance]}``.
         name: dataset name (optional), used as the column block title by :func:`table`.
+        batch_sizes: ``{method: pairs per call}`` (1 = per-pair latency; more = throughput).
     """
 
     instances: list
     errors: dict = field(default_factory=dict)
     poses: dict = field(default_factory=dict)
     name: str | None = None
+    batch_sizes: dict = field(default_factory=dict)
 
     @property
     def methods(self):
@@ -129,7 +132,7 @@ class EvalResult:
         poses = {m: [[_json_value(round(v, 9)) for v in H] for H in Hs]  # 1e-9: below float32
                  for m, Hs in self.poses.items()}
         doc = {"format": _FORMAT, "name": self.name, "instances": self.instances,
-               "errors": errors, "poses": poses}
+               "errors": errors, "poses": poses, "batch_sizes": self.batch_sizes}
         with open(path, "w", encoding="utf-8") as f:
             json.dump(doc, f, allow_nan=False, separators=(",", ":"))
 
@@ -143,7 +146,7 @@ class EvalResult:
         return cls(instances=doc["instances"], errors=doc["errors"],
                    poses={m: [[math.nan if v is None else v for v in H] for H in Hs]
                           for m, Hs in doc["poses"].items()},
-                   name=doc.get("name"))
+                   name=doc.get("name"), batch_sizes=doc.get("batch_sizes", {}))
 
 
 def _sync(device):
@@ -160,8 +163,23 @@ def _run_one(method, sample, device):
     return H, (time.perf_counter() - start) * 1e3
 
 
-def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None):
-    """Run each method on each sample (one pair per call) and collect the errors.
+def _run_batch(method, chunk, device):
+    """One call on a stack of pairs; each pair's time is the call's time over the batch size."""
+    for key in ("source", "model"):
+        shapes = {tuple(s[key].shape) for s in chunk}
+        if len(shapes) > 1:
+            raise ValueError(f"evaluate: batch_size > 1 needs equal '{key}' shapes, got {shapes}")
+    src = torch.stack([s["source"] for s in chunk]).to(device)
+    mdl = torch.stack([s["model"] for s in chunk]).to(device)
+    _sync(src.device)
+    start = time.perf_counter()
+    H = method(src, mdl)
+    _sync(src.device)
+    return list(H), (time.perf_counter() - start) * 1e3 / len(chunk)
+
+
+def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, batch_size=1):
+    """Run each method on each sample (one pair per call by default) and collect the errors.
 
     Args:
         methods: ``{name: method}``, ``method(source (N, 3), model (M, 3)) -> H (4, 4)``
@@ -173,6 +191,10 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None):
         warmup: untimed calls on the first sample before timing each method (CUDA start-up,
             caches); 0 disables.
         name: dataset name stored in the result.
+        batch_size: pairs per call for methods that take batches (``method.batched`` true, e.g.
+            :class:`~minireg.inference.Registrar`); a pair's time is then its batch's time divided
+            by the pairs in it (throughput, not latency). Other methods run one pair per call.
+            The batch size each method ran with is stored in ``EvalResult.batch_sizes``.
     Returns:
         :class:`EvalResult`.
     """
@@ -183,28 +205,47 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None):
     device = torch.device(device) if device is not None else None
     instances = [{k: _scalar(s.get(k)) for k in META_FIELDS} for s in samples]
     result = EvalResult(instances=instances, name=name)
+    if batch_size < 1:
+        raise ValueError(f"evaluate: batch_size must be >= 1, got {batch_size}")
     for mname, method in methods.items():
         rows, poses = {k: [] for k in ERROR_FIELDS}, []
         dev = device or samples[0]["source"].device
+        b = batch_size if getattr(method, "batched", False) else 1
+        result.batch_sizes[mname] = b
         with torch.no_grad():
             for _ in range(warmup):
                 _run_one(method, samples[0], dev)
-            for i, sample in enumerate(tqdm(samples, desc=mname, leave=False,
-                                            disable=not progress)):
-                H, ms = _run_one(method, sample, dev)
-                if not isinstance(H, torch.Tensor) or tuple(H.shape) != (4, 4):
-                    shape = tuple(H.shape) if hasattr(H, "shape") else type(H).__name__
-                    raise ValueError(f"evaluate: method {mname!r} returned {shape} for sample {i}"
-                                     ", expected a (4, 4) tensor")
-                H = H.detach().cpu().double()
-                err = pose_errors(H, sample)
-                for k in (k for k in ERROR_FIELDS if k != "time_ms"):
-                    v = getattr(err, k)
-                    rows[k].append(None if v is None else _json_value(_scalar(v)))
-                rows["time_ms"].append(ms)
-                poses.append(H.reshape(-1).tolist())
+                if b > 1:
+                    _run_batch(method, samples[:b], dev)
+            bar = tqdm(total=len(samples), desc=mname, leave=False, disable=not progress)
+            for start in range(0, len(samples), b):
+                chunk = samples[start:start + b]
+                if b == 1:
+                    H, ms = _run_one(method, chunk[0], dev)
+                    outs = [H]
+                else:
+                    outs, ms = _run_batch(method, chunk, dev)
+                bar.update(len(chunk))
+                for i, (sample, H) in enumerate(zip(chunk, outs, strict=True), start):
+                    _record(rows, poses, mname, i, sample, H, ms)
+            bar.close()
         result.errors[mname], result.poses[mname] = rows, poses
     return result
+
+
+def _record(rows, poses, mname, i, sample, H, ms):
+    """Check one prediction and append its errors, time and pose."""
+    if not isinstance(H, torch.Tensor) or tuple(H.shape) != (4, 4):
+        shape = tuple(H.shape) if hasattr(H, "shape") else type(H).__name__
+        raise ValueError(f"evaluate: method {mname!r} returned {shape} for sample {i}"
+                         ", expected a (4, 4) tensor")
+    H = H.detach().cpu().double()
+    err = pose_errors(H, sample)
+    for k in (k for k in ERROR_FIELDS if k != "time_ms"):
+        v = getattr(err, k)
+        rows[k].append(None if v is None else _json_value(_scalar(v)))
+    rows["time_ms"].append(ms)
+    poses.append(H.reshape(-1).tolist())
 
 
 def _columns(te_field, show_add, show_time):

@@ -34,3 +34,11 @@ def test_eval_runs_shipped_checkpoints_on_synth(capsys):
     out = capsys.readouterr().out
     for row in SHIPPED:
         assert f"| {row} " in out
+
+
+@pytest.mark.skipif(not (CHECKPOINT_DIR / "dcp.pt").exists(), reason="checkpoints not shipped")
+def test_eval_batch_size_times_learned_methods_per_batch(capsys):
+    assert main(["eval", "--limit", "4", "--no-baselines", "--quiet", "--methods", "DCP",
+                 "--batch-size", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| DCP " in out and "DCP ran 2 pairs per call (throughput)" in out

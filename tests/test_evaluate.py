@@ -105,6 +105,42 @@ def test_json_round_trip(result, tmp_path):
         EvalResult.from_json(tmp_path / "other.json")
 
 
+class BatchedOracle:
+    """The oracle over ``(B, N, 3)`` stacks, counting the calls it gets."""
+
+    batched = True
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, source, model):
+        self.calls += 1
+        if source.dim() == 2:
+            return oracle(source, model)
+        return torch.stack([oracle(s, m) for s, m in zip(source, model, strict=True)])
+
+
+def test_batched_methods_run_in_stacks_with_the_same_errors(result, tmp_path):
+    batched = BatchedOracle()
+    res = evaluate({"oracle": batched, "identity": identity}, fake_samples(), progress=False,
+                   warmup=0, batch_size=2)
+    assert batched.calls == 2  # pairs (0, 1) and (2,)
+    assert res.batch_sizes == {"oracle": 2, "identity": 1}  # plain functions stay per pair
+    assert result.batch_sizes == {"oracle": 1, "identity": 1, "nan": 1}
+    for field in ("re_deg", "te_cm", "add_cm"):
+        assert res.errors["oracle"][field] == pytest.approx(result.errors["oracle"][field], abs=1e-6)
+    times = res.errors["oracle"]["time_ms"]
+    assert times[0] == times[1]  # one call's time, shared by the pairs in it
+    res.to_json(tmp_path / "b.json")
+    assert EvalResult.from_json(tmp_path / "b.json").batch_sizes == res.batch_sizes
+    uneven = fake_samples(2)
+    uneven[1] = dict(uneven[1], source=uneven[1]["source"][:20])
+    with pytest.raises(ValueError, match="equal 'source' shapes"):
+        evaluate({"oracle": BatchedOracle()}, uneven, progress=False, warmup=0, batch_size=2)
+    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+        evaluate({"oracle": oracle}, fake_samples(1), progress=False, batch_size=0)
+
+
 def test_bad_method_output_is_named():
     with pytest.raises(ValueError, match="'bad' returned \\(3, 4\\) for sample 0"):
         evaluate({"bad": lambda s, m: torch.eye(4)[:3]}, fake_samples(1), progress=False)
