@@ -33,6 +33,8 @@ class Registrar:
         surrogate_kwargs: passed to every network call; by default :func:`reverse_kwargs`.
     """
 
+    batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
+
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
                  n_model=None, surrogate_kwargs=None):
         self.net = net.eval()
@@ -65,9 +67,10 @@ def reverse_kwargs(net, steps):
     """Network options for a ``steps``-step registration.
 
     RPMNet iterates internally (5 times at test time). Inside the reverse process, whose steps
-    already iterate, it runs its training count (2) per step: on the first 80 minireg-synth test
-    pairs Diff-RPMNet then reached 0.57 at 5 deg against 0.49 with 5 inner iterations, in half the
-    time (``tests/benchmarks/bench_ablation.py`` reruns the comparison). One-step rows keep 5.
+    already iterate, it runs its training count (2) per step: chosen on the validation render
+    (``MINIREG_SYNTH_VAL``, 304 pairs; ``bench_ablation.py --split val``), where the 5-step
+    Diff-RPMNet reached 0.45 / 0.49 / 0.45 / 0.44 at 5 deg with 1 / 2 / 3 / 5 inner iterations.
+    One-step rows keep 5.
     """
     cfg = net.config() if hasattr(net, "config") else {}
     if steps > 1 and "num_iter_train" in cfg:
@@ -169,5 +172,5 @@ def ablation_methods(model="dcp", block="top", seed=0):
                 for s in ("linear", "cosine")}
     if block == "inner":
         return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps, surrogate_kwargs={"num_iter": k},
-                                                 **kw) for k in (1, 2, 5)}
+                                                 **kw) for k in (1, 2, 3, 5)}
     raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule or inner")

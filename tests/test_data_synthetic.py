@@ -156,3 +156,11 @@ def test_ycb_meshes_become_bop_models(tmp_path):
     mesh = bop.load_model_mesh(tmp_path / "models/obj_000001.ply")
     np.testing.assert_allclose(mesh.bounds.mean(0), 0, atol=1e-3)  # centred, mm
     assert 150 < info["diameter"] < 250 and info["size_y"] == pytest.approx(mesh.extents[1])
+
+
+def test_validation_render_differs_from_the_benchmark_only_in_name_and_seed():
+    val, bench = synth.MINIREG_SYNTH_VAL, synth.MINIREG_SYNTH
+    assert val.name != bench.name and val.seed != bench.seed
+    assert replace(val, name=bench.name, seed=bench.seed) == bench
+    rng_val = synth.image_rng(val.seed, "test", 1, 0).random(4)
+    assert not np.allclose(rng_val, synth.image_rng(bench.seed, "test", 1, 0).random(4))

@@ -14,7 +14,7 @@ import json
 import shutil
 import warnings
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -371,6 +371,9 @@ class SynthBenchmark:
 #: The default benchmark: object rotations up to 45 degrees (see ``SceneLayout``), so that compact
 #: networks trained for minutes on a CPU can learn it; Haar-uniform rotations need far longer.
 MINIREG_SYNTH = SynthBenchmark(config=SynthConfig(layout=SceneLayout(max_rotation_deg=45.0)))
+#: A validation render of the same benchmark (same objects, sensor and layout, another seed): its
+#: test split has BOP'19-style targets like minireg-synth's, for choosing settings off the test set.
+MINIREG_SYNTH_VAL = replace(MINIREG_SYNTH, name="minireg-synth-val", seed=MINIREG_SYNTH.seed + 1)
 
 
 def _split_dir(split):

@@ -1,10 +1,14 @@
 """The paper's Table 2 ablation blocks and Fig. 3, on the minireg-synth test split.
 
+``--split val`` runs the same on the validation render (``MINIREG_SYNTH_VAL``: same objects and
+sensor, another seed), where inference settings such as RPMNet's inner iterations are chosen.
+
 Evaluates the shipped checkpoints: plain vs +DiffAug vs +DiffAug+Rev. (top block), random vs
 deterministic inference, and error and time against the number of reverse steps; prints the
 tables and saves the per-instance results as JSON.
 
-    python tests/benchmarks/bench_ablation.py [--models dcp rpmnet] [--limit N] [--out FILE]
+    python tests/benchmarks/bench_ablation.py [--models dcp rpmnet] [--split test|val] [--limit N]
+        [--out FILE]
 """
 
 import argparse
@@ -13,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from minireg.data.synthetic import load_minireg_synth
+from minireg.data.synthetic import MINIREG_SYNTH, MINIREG_SYNTH_VAL, load_minireg_synth
 from minireg.evaluate import evaluate, table
 from minireg.inference import ablation_methods
 
@@ -22,18 +26,22 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", nargs="+", default=["dcp", "rpmnet"])
     ap.add_argument("--blocks", nargs="+", default=["top", "inference", "steps", "schedule"])
+    ap.add_argument("--split", choices=["test", "val"], default="test")
     ap.add_argument("--limit", type=int, default=None)
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_ablation.json"))
+    ap.add_argument("--out", default=None, help="default results/bench_ablation[_val].json")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    samples = load_minireg_synth("test", progress=False).samples[:args.limit]
-    out = {"pairs": len(samples), "tables": {}}
+    bench = MINIREG_SYNTH if args.split == "test" else MINIREG_SYNTH_VAL
+    samples = load_minireg_synth("test", progress=False, benchmark=bench).samples[:args.limit]
+    name = bench.name
+    args.out = args.out or str(Path(__file__).parent / "results" /
+                               f"bench_ablation{'_val' * (args.split == 'val')}.json")
+    out = {"data": f"{name} test split", "pairs": len(samples), "tables": {}}
     for model in args.models:
         for block in args.blocks + (["inner"] if model == "rpmnet" else []):
-            res = evaluate(ablation_methods(model, block), samples, progress=False,
-                           name="minireg-synth")
+            res = evaluate(ablation_methods(model, block), samples, progress=False, name=name)
             text = table(res)
-            print(f"\n{model} / {block} ({len(samples)} test pairs)\n{text}")
+            print(f"\n{model} / {block} ({len(samples)} {name} test pairs)\n{text}")
             out["tables"][f"{model}/{block}"] = {"markdown": text, "summary": {
                 m: res.summary(m) for m in res.methods}}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
