@@ -28,6 +28,11 @@ def median_time(fn, repeats):
     return timed(fn, repeats, warmup=1)[0] / 1e3
 
 
+def min_time(fn, repeats):
+    """Fastest of ``repeats`` runs of ``fn`` in seconds: the uncontended cost on a shared machine."""
+    return timed(fn, repeats, warmup=1)[1] / 1e3
+
+
 class ConstantSurrogate:
     """Returns a fixed ``H_{t->0}``: ``register`` with it costs exactly its own bookkeeping."""
 
@@ -67,13 +72,23 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
     network = 5 * step5 + encode + encode_src
     row["bookkeeping_ms"] = 1e3 * bookkeeping
     row["bookkeeping_share_of_surrogate_calls"] = bookkeeping / network
+    with torch.no_grad():  # the same share from the fastest runs (timing noise on a shared VM)
+        fastest = {"bookkeeping": min_time(lambda: register(ConstantSurrogate(H), source, model,
+                                                            cosine_schedule(5)), repeats),
+                   "network": 5 * min_time(lambda: net(source, model, model_features=feats,
+                                                       source_graph=graph, **kw), repeats)
+                   + min_time(lambda: net.encode_model(model), repeats)
+                   + min_time(lambda: net.encode_source(source), repeats)}
+    row["bookkeeping_min_ms"] = 1e3 * fastest["bookkeeping"]
+    row["bookkeeping_share_min"] = fastest["bookkeeping"] / fastest["network"]
     # cross-check (noisy: a difference of medians): what the full run spends beyond the calls
     row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - network) / network
     print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms ({step5 * 1e3:.1f} as called in the "
           f"reverse process, uncached {uncached * 1e3:.1f}), 5-step register "
           f"{row['register_ms'][5]:.1f} ms, bookkeeping {bookkeeping * 1e3:.2f} ms = "
           f"{100 * row['bookkeeping_share_of_surrogate_calls']:.1f}% of the surrogate calls "
-          f"(residual of the full run {100 * row['residual_share_of_surrogate_calls']:+.1f}%)")
+          f"({100 * row['bookkeeping_share_min']:.1f}% from the fastest runs; residual of the full "
+          f"run {100 * row['residual_share_of_surrogate_calls']:+.1f}%)")
     return row
 
 
