@@ -89,6 +89,8 @@ def cmd_eval(args):
     from .evaluate import evaluate, table
     from .inference import shipped_methods
 
+    if args.batch_size < 1:
+        raise SystemExit(f"--batch-size must be >= 1, got {args.batch_size}")
     samples, _ = _samples(args.dataset, args.root, "test", args.limit)
     methods, missing = shipped_methods(args.methods)
     if missing:

@@ -42,3 +42,5 @@ def test_eval_batch_size_times_learned_methods_per_batch(capsys):
                  "--batch-size", "2"]) == 0
     out = capsys.readouterr().out
     assert "| DCP " in out and "DCP ran 2 pairs per call (throughput)" in out
+    with pytest.raises(SystemExit, match="--batch-size must be >= 1"):
+        main(["eval", "--no-baselines", "--batch-size", "0"])
