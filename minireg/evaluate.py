@@ -213,9 +213,10 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, 
         b = batch_size if getattr(method, "batched", False) else 1
         result.batch_sizes[mname] = b
         with torch.no_grad():
-            for _ in range(warmup):
-                _run_one(method, samples[0], dev)
-                if b > 1:
+            for _ in range(warmup):  # on the path that is timed
+                if b == 1:
+                    _run_one(method, samples[0], dev)
+                else:
                     _run_batch(method, samples[:b], dev)
             bar = tqdm(total=len(samples), desc=mname, leave=False, disable=not progress)
             for start in range(0, len(samples), b):

@@ -23,14 +23,11 @@ from minireg.nets import build_surrogate
 from minireg.schedules import cosine_schedule
 
 
-def median_time(fn, repeats):
-    """Median wall time of ``fn`` in seconds."""
-    return timed(fn, repeats, warmup=1)[0] / 1e3
-
-
-def min_time(fn, repeats):
-    """Fastest of ``repeats`` runs of ``fn`` in seconds: the uncontended cost on a shared machine."""
-    return timed(fn, repeats, warmup=1)[1] / 1e3
+def time_s(fn, repeats):
+    """``(median, fastest)`` wall time of ``fn`` in seconds; the fastest run is the better estimate
+    of the uncontended cost on a shared machine."""
+    median, fastest = timed(fn, repeats, warmup=1)
+    return median / 1e3, fastest / 1e3
 
 
 class ConstantSurrogate:
@@ -51,41 +48,35 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
     kw = reverse_kwargs(net, 5)  # the surrogate call as the 5-step registration makes it
     with torch.no_grad():
         feats, graph = net.encode_model(model), net.encode_source(source)
-        step = median_time(lambda: net(source, model, model_features=feats), repeats)
-        step5 = median_time(lambda: net(source, model, model_features=feats, source_graph=graph,
-                                        **kw), repeats)
-        uncached = median_time(lambda: net(source, model), repeats)
-        encode = median_time(lambda: net.encode_model(model), repeats)
-        encode_src = median_time(lambda: net.encode_source(source), repeats)
+        step = time_s(lambda: net(source, model, model_features=feats), repeats)[0]
+        step5 = time_s(lambda: net(source, model, model_features=feats, source_graph=graph, **kw),
+                       repeats)
+        uncached = time_s(lambda: net(source, model), repeats)[0]
+        encode = time_s(lambda: net.encode_model(model), repeats)
+        encode_src = time_s(lambda: net.encode_source(source), repeats)
         H = net(source, model)
     row = {"surrogate_step_ms": 1e3 * step, "surrogate_step_uncached_ms": 1e3 * uncached,
-           "surrogate_step_in_reverse_ms": 1e3 * step5, "encode_model_ms": 1e3 * encode,
-           "encode_source_ms": 1e3 * encode_src, "register_ms": {}}
+           "surrogate_step_in_reverse_ms": 1e3 * step5[0], "encode_model_ms": 1e3 * encode[0],
+           "encode_source_ms": 1e3 * encode_src[0], "register_ms": {}}
     for steps in range(1, 6):
         s = cosine_schedule(steps)
-        row["register_ms"][steps] = 1e3 * median_time(
+        row["register_ms"][steps] = 1e3 * time_s(
             lambda s=s, n=steps: register(net, source, model, s,
-                                          surrogate_kwargs=reverse_kwargs(net, n)), repeats)
+                                          surrogate_kwargs=reverse_kwargs(net, n)), repeats)[0]
     # bookkeeping measured directly: the same 5-step loop around a surrogate that costs nothing
-    bookkeeping = median_time(lambda: register(ConstantSurrogate(H), source, model,
-                                               cosine_schedule(5)), repeats)
-    network = 5 * step5 + encode + encode_src
-    row["bookkeeping_ms"] = 1e3 * bookkeeping
-    row["bookkeeping_share_of_surrogate_calls"] = bookkeeping / network
-    with torch.no_grad():  # the same share from the fastest runs (timing noise on a shared VM)
-        fastest = {"bookkeeping": min_time(lambda: register(ConstantSurrogate(H), source, model,
-                                                            cosine_schedule(5)), repeats),
-                   "network": 5 * min_time(lambda: net(source, model, model_features=feats,
-                                                       source_graph=graph, **kw), repeats)
-                   + min_time(lambda: net.encode_model(model), repeats)
-                   + min_time(lambda: net.encode_source(source), repeats)}
-    row["bookkeeping_min_ms"] = 1e3 * fastest["bookkeeping"]
-    row["bookkeeping_share_min"] = fastest["bookkeeping"] / fastest["network"]
+    bookkeeping = time_s(lambda: register(ConstantSurrogate(H), source, model, cosine_schedule(5)),
+                         repeats)
+    # the surrogate calls a 5-step registration makes, from the medians and from the fastest runs
+    network = [5 * a + b + c for a, b, c in zip(step5, encode, encode_src, strict=True)]
+    row["bookkeeping_ms"] = 1e3 * bookkeeping[0]
+    row["bookkeeping_share_of_surrogate_calls"] = bookkeeping[0] / network[0]
+    row["bookkeeping_min_ms"] = 1e3 * bookkeeping[1]
+    row["bookkeeping_share_min"] = bookkeeping[1] / network[1]
     # cross-check (noisy: a difference of medians): what the full run spends beyond the calls
-    row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - network) / network
-    print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms ({step5 * 1e3:.1f} as called in the "
+    row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - network[0]) / network[0]
+    print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms ({step5[0] * 1e3:.1f} as called in the "
           f"reverse process, uncached {uncached * 1e3:.1f}), 5-step register "
-          f"{row['register_ms'][5]:.1f} ms, bookkeeping {bookkeeping * 1e3:.2f} ms = "
+          f"{row['register_ms'][5]:.1f} ms, bookkeeping {bookkeeping[0] * 1e3:.2f} ms = "
           f"{100 * row['bookkeeping_share_of_surrogate_calls']:.1f}% of the surrogate calls "
           f"({100 * row['bookkeeping_share_min']:.1f}% from the fastest runs; residual of the full "
           f"run {100 * row['residual_share_of_surrogate_calls']:+.1f}%)")
