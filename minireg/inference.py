@@ -69,13 +69,20 @@ def reverse_kwargs(net, steps):
     RPMNet iterates internally (5 times at test time). Inside the reverse process, whose steps
     already iterate, it runs its training count (2) per step: chosen on the validation render
     (``MINIREG_SYNTH_VAL``, 304 pairs; ``bench_ablation.py --split val``), where the 5-step
-    Diff-RPMNet reached 0.45 / 0.49 / 0.45 / 0.44 at 5 deg with 1 / 2 / 3 / 5 inner iterations.
-    One-step rows keep 5.
+    Diff-RPMNet reached 0.46 / 0.60 / 0.60 / 0.59 at 5 deg with 1 / 2 / 3 / 5 inner iterations
+    (at its card's inference points, 512 / 1024). One-step rows keep 5.
     """
     cfg = net.config() if hasattr(net, "config") else {}
     if steps > 1 and "num_iter_train" in cfg:
         return {"num_iter": cfg["num_iter_train"]}
     return {}
+
+
+def card_points(card):
+    """``{"n_source", "n_model"}`` a checkpoint is evaluated with: its card's ``inference_points``
+    (chosen on the validation render) if it has them, else the points it was trained with."""
+    pts = card.get("inference_points") or card.get("points") or {}
+    return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
 def save_checkpoint(path, net, model_name, diffusion, card):
@@ -121,8 +128,8 @@ def shipped_methods(names=None, steps=None):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
     ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
-    plain rows make one network call. Missing checkpoints are skipped and listed in the
-    returned ``missing`` list.
+    plain rows make one network call. Each uses the points of :func:`card_points`. Missing
+    checkpoints are skipped and listed in the returned ``missing`` list.
     """
     methods, missing = {}, []
     for row, ckpt in SHIPPED.items():
@@ -133,9 +140,7 @@ def shipped_methods(names=None, steps=None):
             continue
         net, diffusion, card = load_checkpoint(ckpt)
         n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
-        points = card.get("points") or {}
-        methods[row] = Registrar(net, diffusion, steps=n, n_source=points.get("n_source"),
-                                 n_model=points.get("n_model"))
+        methods[row] = Registrar(net, diffusion, steps=n, **card_points(card))
     return methods, missing
 
 
@@ -149,14 +154,11 @@ def ablation_methods(model="dcp", block="top", seed=0):
     """
     label = {"dcp": "DCP", "rpmnet": "RPMNet"}[model]
     diff_net, diffusion, card = load_checkpoint(f"diff-{model}")
-    pts = card.get("points") or {}
-    kw = {"n_source": pts.get("n_source"), "n_model": pts.get("n_model"), "seed": seed}
+    kw = {**card_points(card), "seed": seed}
     steps = diffusion.inference_steps
     if block == "top":
         plain_net, plain_diffusion, plain_card = load_checkpoint(model)
-        ppts = plain_card.get("points") or {}
-        return {label: Registrar(plain_net, plain_diffusion, 1, n_source=ppts.get("n_source"),
-                                 n_model=ppts.get("n_model")),
+        return {label: Registrar(plain_net, plain_diffusion, 1, **card_points(plain_card)),
                 f"{label}+DiffAug": Registrar(diff_net, diffusion, 1, **kw),
                 f"{label}+DiffAug+Rev.": Registrar(diff_net, diffusion, steps, **kw)}
     if block == "inference":

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from minireg.diffusion import DiffusionConfig
-from minireg.inference import Registrar, load_checkpoint, save_checkpoint
+from minireg.inference import (CHECKPOINT_DIR, Registrar, card_points, load_checkpoint,
+                               save_checkpoint, shipped_methods)
 from minireg.lie import random_se3, transform_points
 from minireg.schedules import cosine_schedule
 from minireg.train import TrainConfig, collate, train, training_inputs
@@ -76,6 +77,22 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     # A registrar runs one pair or a batch and returns poses.
     reg = Registrar(net2, diffusion, steps=5)
     assert reg(src[0], mdl[0]).shape == (4, 4) and reg(src, mdl).shape == (2, 4, 4)
+
+
+def test_card_points_prefer_the_inference_points():
+    trained = {"points": {"n_source": 256, "n_model": 512}}
+    assert card_points(trained) == {"n_source": 256, "n_model": 512}
+    chosen = {**trained, "inference_points": {"n_source": 512, "n_model": 1024, "note": "val"}}
+    assert card_points(chosen) == {"n_source": 512, "n_model": 1024}
+    assert card_points({}) == {"n_source": None, "n_model": None}  # all points
+
+
+@pytest.mark.skipif(not (CHECKPOINT_DIR / "rpmnet.pt").exists(), reason="checkpoints not shipped")
+def test_shipped_rows_use_their_cards_points():
+    methods, _ = shipped_methods(["DCP", "RPMNet"])
+    for row, ckpt in (("DCP", "dcp"), ("RPMNet", "rpmnet")):
+        card = json.loads((CHECKPOINT_DIR / f"{ckpt}.json").read_text())
+        assert (methods[row].n_source, methods[row].n_model) == tuple(card_points(card).values())
 
 
 def test_unknown_checkpoint_names_the_shipped_ones():
