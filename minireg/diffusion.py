@@ -76,11 +76,21 @@ def q_sample(H0, t, schedule, gamma=0.1, generator=None, noise=None, gamma_trans
     return perturbation @ se3_interpolate(H0, abar.sqrt())  # Eq. 6 on the right
 
 
+def _coefficient(schedule, name, t, like):
+    """``schedule.<name>[t]``: a float for an int ``t`` (the reverse loop: no tensor indexing per
+    step), else a ``(B, 1)`` tensor for ``(B,)`` times."""
+    if isinstance(t, int):
+        if not 0 <= t <= schedule.T:
+            raise ValueError(f"time index t must lie in 0..{schedule.T}, got {t}")
+        return float(getattr(schedule, name)[t])
+    return schedule.extract(name, t, like)[..., None]
+
+
 def _posterior_twist(H0, Ht, t, schedule):
-    lambda0 = schedule.extract("posterior_mean_coef1", t, Ht)[..., None]
-    lambda1 = schedule.extract("posterior_mean_coef2", t, Ht)[..., None]
+    lambda0 = _coefficient(schedule, "posterior_mean_coef1", t, Ht)
+    lambda1 = _coefficient(schedule, "posterior_mean_coef2", t, Ht)
     log_H0, log_Ht = se3_log(torch.stack(torch.broadcast_tensors(H0, Ht)))  # one call for both
-    return lambda0 * log_H0 + lambda1 * log_Ht  # Eq. 8 without the noise term
+    return log_H0 * lambda0 + log_Ht * lambda1  # Eq. 8 without the noise term
 
 
 def posterior_mean(H0, Ht, t, schedule):
@@ -114,17 +124,18 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
     Args:
         surrogate_pred: ``(B, 4, 4)`` predicted ``H_{t->0}``.
         Ht: ``(B, 4, 4)`` current poses.
-        t: int, the time of ``Ht``.
+        t: the time of ``Ht``: an int (as :func:`register` passes it), or a ``(B,)`` tensor.
     """
-    t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
+    if not isinstance(t, int):
+        t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
     H0_hat = surrogate_pred @ Ht  # Eq. 11
-    if t.numel() and bool((t == 1).all()):
+    last = t == 1 if isinstance(t, int) else bool(t.numel() and (t == 1).all())
+    if last:
         return H0_hat
     twist = _posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
     if not deterministic:
-        var = schedule.extract("posterior_variance", t, Ht)[..., None]
-        twist = twist + var.sqrt() * _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot),
-                                            generator)  # Eq. 9
+        std = _coefficient(schedule, "posterior_variance", t, Ht) ** 0.5
+        twist = twist + _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot), generator) * std  # Eq. 9
     return se3_exp(twist)
 
 

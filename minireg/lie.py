@@ -15,9 +15,9 @@ Every map has a closed form with small-angle (and, for Log, near-pi) branches ch
 in between. ``so3_log`` goes through a unit quaternion picked by Shepperd's method, which stays
 accurate near pi where the ``arccos`` of the trace used by many codes loses half its digits.
 No Python loops and no batched 3x3 matmuls in the hot paths: each entry is written out. The hot
-paths also keep the tensor first in scalar arithmetic (``torch.rsub(x, 1)`` for ``1 - x``):
-``Tensor.__rsub__`` and ``__rtruediv__`` are Python wrappers that cost a few microseconds per call,
-which is most of the time at batch 1 (the reverse process).
+paths also keep Python numbers out of tensor arithmetic: each one is converted to the tensor's dtype
+on every op (four extra dispatches), which at batch 1 (the reverse process) was a quarter of the
+time. Constants are cached 0-dim tensors (:func:`_c`) and series go through :func:`_poly`.
 """
 
 
@@ -26,6 +26,26 @@ import torch
 # Below these angles the closed forms lose digits to cancellation; Taylor series take over.
 _SMALL = 0.3  # radians, for the (theta - sin)/theta^3 and Log's V^-1 coefficients
 _TINY = 1e-4  # radians, for sin(theta)/theta-type coefficients
+
+
+_CONSTANTS = {}
+
+
+def _c(value, like):
+    """``value`` as a cached 0-dim tensor of ``like``'s dtype and device."""
+    key = (value, like.dtype, like.device)
+    const = _CONSTANTS.get(key)
+    if const is None:
+        const = _CONSTANTS[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
+    return const
+
+
+def _poly(x, *coeffs):
+    """``c0 + c1 x + c2 x^2 + ...`` by Horner's rule, one ``addcmul`` per degree."""
+    out = _c(coeffs[-1], x)
+    for c in reversed(coeffs[:-1]):
+        out = torch.addcmul(_c(c, x), out, x)  # c + out * x
+    return out
 
 
 def _check_trailing(x, name, shape, fn):
@@ -82,15 +102,16 @@ def so3_vee(Phi):
 def _coefficients(theta2):
     """A = sin(t)/t, B = (1 - cos t)/t^2, C = (t - sin t)/t^3 as functions of t^2, Taylor near 0."""
     dt = theta2.dtype
-    tiny, small = (theta2 < _TINY**2).to(dt), (theta2 < _SMALL**2).to(dt)
+    tiny = (theta2 < _c(_TINY**2, theta2)).to(dt)
+    small = (theta2 < _c(_SMALL**2, theta2)).to(dt)
     theta = torch.sqrt(theta2 + tiny)  # + 1 in the series branch keeps the closed form finite
-    half = 0.5 * theta
+    half = theta * _c(0.5, theta)
     t2, s2 = theta2 * tiny, theta2 * small  # series arguments, zero (finite) where unused
-    A = _blend(tiny, t2 * (t2 / 120 - 1 / 6) + 1, torch.sin(theta) / theta)
-    sinc_half = _blend(tiny, t2 * (t2 / 1920 - 1 / 24) + 1, torch.sin(half) / half)
-    B = 0.5 * sinc_half * sinc_half  # 2 sin^2(t/2) / t^2: no cancellation
-    C = _blend(small, s2 * (s2 * (s2 * (-1 / 362880) + 1 / 5040) - 1 / 120) + 1 / 6,
-               torch.rsub(A, 1) / (theta2 + small))  # (1 - A) / t^2 = (t - sin t) / t^3
+    A = _blend(tiny, _poly(t2, 1, -1 / 6, 1 / 120), torch.sin(theta) / theta)
+    sinc_half = _blend(tiny, _poly(t2, 1, -1 / 24, 1 / 1920), torch.sin(half) / half)
+    B = sinc_half * sinc_half * _c(0.5, theta)  # 2 sin^2(t/2) / t^2: no cancellation
+    C = _blend(small, _poly(s2, 1 / 6, -1 / 120, 1 / 5040, -1 / 362880),
+               (_c(1.0, A) - A) / (theta2 + small))  # (1 - A) / t^2 = (t - sin t) / t^3
     return A, B, C
 
 
@@ -101,9 +122,10 @@ def _exp_rows(x, y, z):
     Ax, Ay, Az = A * x, A * y, A * z
     Bx, By, Bz = B * x, B * y, B * z
     Bxx, Byy, Bzz, Bxy, Bxz, Byz = Bx * x, By * y, Bz * z, Bx * y, Bx * z, By * z
-    R = [torch.rsub(Byy + Bzz, 1), Bxy - Az, Bxz + Ay,
-         Bxy + Az, torch.rsub(Bxx + Bzz, 1), Byz - Ax,
-         Bxz - Ay, Byz + Ax, torch.rsub(Bxx + Byy, 1)]
+    one = _c(1.0, x)
+    R = [one - (Byy + Bzz), Bxy - Az, Bxz + Ay,
+         Bxy + Az, one - (Bxx + Bzz), Byz - Ax,
+         Bxz - Ay, Byz + Ax, one - (Bxx + Byy)]
     return R, B, C
 
 
@@ -150,29 +172,30 @@ def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     ``|q_i| >= 1/2``, so it is well conditioned. It is not normalised: only ``atan2`` and ratios of
     its entries are used, which do not depend on its scale.
     """
-    dt = m00.dtype
+    dt, one, zero = m00.dtype, _c(1.0, m00), _c(0.0, m00)
     d0, d1, d2 = m21 - m12, m02 - m20, m10 - m01  # 4 w (x, y, z)
     s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21  # 4 xy, 4 xz, 4 yz
-    p0, p1 = m00 + m11 + m22 + 1, m00 - m11 - m22 + 1  # 4 w^2, 4 x^2
-    p2, p3 = m11 - m00 - m22 + 1, m22 - m00 - m11 + 1  # 4 y^2, 4 z^2
+    p0, p1 = m00 + m11 + m22 + one, m00 - m11 - m22 + one  # 4 w^2, 4 x^2
+    p2, p3 = m11 - m00 - m22 + one, m22 - m00 - m11 + one  # 4 y^2, 4 z^2
     p23 = torch.maximum(p2, p3)
     fw = (p0 >= torch.maximum(p1, p23)).to(dt)  # one-hot choice of the largest pivot
-    fx = torch.rsub(fw, 1) * (p1 >= p23).to(dt)
-    fy = torch.rsub(fw + fx, 1) * (p2 >= p3).to(dt)
-    fz = torch.rsub(fw + fx + fy, 1)
+    fx = (one - fw) * (p1 >= p23).to(dt)
+    fy = (one - (fw + fx)) * (p2 >= p3).to(dt)
+    fz = one - (fw + fx + fy)
     w = fw * p0 + fx * d0 + fy * d1 + fz * d2
-    sign = torch.rsub((w < 0).to(dt), 1, alpha=2)  # 1 - 2 [w < 0]: w >= 0 gives |phi| <= pi
+    sign = torch.sub(one, (w < zero).to(dt), alpha=2)  # 1 - 2 [w < 0]: w >= 0 gives |phi| <= pi
     w = sign * w
     vx = sign * (fw * d0 + fx * p1 + fy * s01 + fz * s02)
     vy = sign * (fw * d1 + fx * s01 + fy * p2 + fz * s12)
     vz = sign * (fw * d2 + fx * s02 + fy * s12 + fz * p3)
     # phi = 2 atan2(|v|, w) v / |v|; for |v| / |q| < 5e-5 the factor's series (2/w)(1 - s^2/(3w^2)).
     s2 = vx * vx + vy * vy + vz * vz
-    tiny = (s2 < (_TINY / 2) ** 2 * (s2 + w * w)).to(dt)
+    tiny = (s2 < (s2 + w * w) * _c((_TINY / 2) ** 2, w)).to(dt)
     s = torch.sqrt(s2 + tiny)
-    w_safe = w - tiny + 1  # w > 0 in the series branch; w = 0 at pi elsewhere
-    factor = _blend(tiny, torch.reciprocal(w_safe) * 2 * torch.rsub(s2 / (3 * w_safe * w_safe), 1),
-                    2 * torch.atan2(s, w) / s)
+    w_safe = w - tiny + one  # w > 0 in the series branch; w = 0 at pi elsewhere
+    two = _c(2.0, w)
+    factor = _blend(tiny, torch.reciprocal(w_safe) * two * (one - s2 / (_c(3.0, w) * w_safe * w_safe)),
+                    two * torch.atan2(s, w) / s)
     return factor * vx, factor * vy, factor * vz, factor, w
 
 
@@ -241,13 +264,13 @@ def se3_log(H):
     m00, m01, m02, tx, m10, m11, m12, ty, m20, m21, m22, tz = _soa(H[..., :3, :], 12)
     x, y, z, factor, w = _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22)
     theta2 = x * x + y * y + z * z
-    small = (theta2 < _SMALL**2).to(theta2.dtype)
+    small = (theta2 < _c(_SMALL**2, theta2)).to(theta2.dtype)
     t2 = theta2 * small  # series argument, zero where unused
-    D = _blend(small, t2 * (t2 * (t2 / 1209600 + 1 / 30240) + 1 / 720) + 1 / 12,
-               torch.rsub(factor * w, 1, alpha=0.5) / (theta2 + small))  # theta/2 = factor |v|/2
+    D = _blend(small, _poly(t2, 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),
+               torch.sub(_c(1.0, w), factor * w, alpha=0.5) / (theta2 + small))  # theta/2 = factor |v|/2
     c1 = _cross(x, y, z, tx, ty, tz)  # phi x t
     c2 = _cross(x, y, z, *c1)  # phi x (phi x t)
-    rx, ry, rz = (t - 0.5 * a + D * b for t, a, b in zip((tx, ty, tz), c1, c2))
+    rx, ry, rz = (torch.sub(t, a, alpha=0.5) + D * b for t, a, b in zip((tx, ty, tz), c1, c2))
     return torch.stack([rx, ry, rz, x, y, z], -1).reshape(*H.shape[:-2], 6)
 
 

@@ -100,6 +100,23 @@ def test_reverse_step_estimates_H0_by_eq11():
                                    posterior_mean(pred @ Ht, Ht, 1, sched), atol=2e-6, rtol=0)
 
 
+def test_reverse_step_int_time_matches_per_sample_times():
+    """The reverse loop passes t as an int (floats for the coefficients); (B,) tensors agree."""
+    s = cosine_schedule(5)
+    H0, Ht = _poses(4, 11), _poses(4, 12)
+    pred = H0 @ se3_inverse(Ht)
+    for t in (1, 3, 5):
+        tt = torch.full((4,), t)
+        torch.testing.assert_close(reverse_step(pred, Ht, t, s), reverse_step(pred, Ht, tt, s),
+                                   atol=0, rtol=0)
+        noisy = [reverse_step(pred, Ht, time, s, deterministic=False,
+                              generator=torch.Generator().manual_seed(1)) for time in (t, tt)]
+        torch.testing.assert_close(*noisy, atol=1e-7, rtol=0)
+    for bad in (6, -1):  # an int is checked like a tensor (negative indices would wrap)
+        with pytest.raises(ValueError, match="time index t must lie in 0..5"):
+            reverse_step(pred, Ht, bad, s)
+
+
 @pytest.mark.parametrize("steps", [1, 2, 5, 50])
 @pytest.mark.parametrize("deterministic", [True, False])
 def test_register_with_oracle_recovers_H0(steps, deterministic):
