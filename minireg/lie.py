@@ -32,11 +32,16 @@ _CONSTANTS = {}
 
 
 def _c(value, like):
-    """``value`` as a cached 0-dim tensor of ``like``'s dtype and device."""
+    """``value`` as a cached 0-dim tensor of ``like``'s dtype and device.
+
+    Made outside inference mode even when first asked for inside it: an inference tensor could
+    not be saved for a later backward pass.
+    """
     key = (value, like.dtype, like.device)
     const = _CONSTANTS.get(key)
     if const is None:
-        const = _CONSTANTS[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
+        with torch.inference_mode(False):
+            const = _CONSTANTS[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
     return const
 
 

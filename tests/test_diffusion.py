@@ -130,6 +130,16 @@ def test_register_with_oracle_recovers_H0(steps, deterministic):
     assert traj.shape == (steps + 1, 32, 4, 4)
     torch.testing.assert_close(traj[0], torch.eye(4).expand(32, 4, 4))
     assert (H - H0).abs().max() < 1e-5
+    assert not H.is_inference() and not traj.is_inference()  # ordinary tensors leave the loop
+
+
+def test_register_keeps_autograd_when_asked():
+    source = 0.1 * torch.randn(2, 50, 3, generator=torch.Generator().manual_seed(3))
+    pose = torch.zeros(2, 6, requires_grad=True)
+    H = register(lambda X_t, model: se3_exp(pose), source, source, cosine_schedule(3),
+                 enable_grad=True)
+    H.sum().backward()
+    assert pose.grad is not None and torch.isfinite(pose.grad).all()
 
 
 def test_register_respaces_and_uses_model_cache():

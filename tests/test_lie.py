@@ -538,3 +538,12 @@ def test_check_se3_and_so3():
         lie.check_se3(bottom, "H0")
     # A float32 rotation rounded from float64 passes the default tolerance.
     lie.check_so3(lie.random_so3(100, dtype=torch.float64).float(), "R")
+
+
+def test_constants_first_made_in_inference_mode_still_allow_gradients():
+    lie._CONSTANTS.clear()
+    with torch.inference_mode():  # as the reverse process runs
+        lie.se3_log(lie.se3_exp(torch.full((1, 6), 0.2, dtype=torch.float64)))
+    xi = torch.full((1, 6), 0.2, dtype=torch.float64, requires_grad=True)
+    lie.se3_log(lie.se3_exp(xi)).sum().backward()
+    assert torch.isfinite(xi.grad).all()

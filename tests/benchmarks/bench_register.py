@@ -3,15 +3,19 @@
 Measures, for each surrogate: one surrogate call (model features cached), a full registration for
 1..5 reverse steps (the paper's Fig. 3 table), and the reverse-process bookkeeping (Exp/Log,
 transforming the source) as a share of the surrogate calls it makes. The bookkeeping is timed
-directly, as the 5-step loop around a surrogate that returns a fixed pose; the difference between
-the full run and its network calls is printed as a (noisier) cross-check.
+directly, as the 5-step loop around a surrogate that returns a fixed pose, in alternation with the
+surrogate calls of one registration, so that both see the same load on a shared machine; the share
+is the median of the per-round ratios. The difference between the full run and its network calls
+is printed as a (noisier) cross-check.
 
-    python tests/benchmarks/bench_register.py [--repeats 20] [--checkpoints] [--out FILE]
+    python tests/benchmarks/bench_register.py [--repeats 40] [--checkpoints] [--out FILE]
 """
 
 import argparse
 import json
 import platform
+import statistics
+import time
 from pathlib import Path
 
 import torch
@@ -40,13 +44,34 @@ class ConstantSurrogate:
         return self.H
 
 
+def surrogate_calls(net, source, model, kw, steps=5):
+    """The network calls of one ``steps``-step registration, without its bookkeeping."""
+    with torch.inference_mode():  # as in register
+        feats, graph = net.encode_model(model), net.encode_source(source)
+        for _ in range(steps):
+            net(source, model, model_features=feats, source_graph=graph, **kw)
+
+
+def alternating(fn_a, fn_b, repeats):
+    """Time ``fn_a`` and ``fn_b`` in alternation (after one warm-up each); returns the seconds of
+    each run of either and the per-round ratios ``a / b``."""
+    fn_a(), fn_b()
+    a, b = [], []
+    for _ in range(repeats):
+        for fn, out in ((fn_a, a), (fn_b, b)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    return a, b, [x / y for x, y in zip(a, b, strict=True)]
+
+
 def bench(name, net, repeats, n_source=512, n_model=1024):
     g = torch.Generator().manual_seed(0)
     source = 0.05 * torch.randn(1, n_source, 3, generator=g)
     model = 0.05 * torch.randn(1, n_model, 3, generator=g)
     net.eval()
     kw = reverse_kwargs(net, 5)  # the surrogate call as the 5-step registration makes it
-    with torch.no_grad():
+    with torch.inference_mode():  # as register runs them
         feats, graph = net.encode_model(model), net.encode_source(source)
         step = time_s(lambda: net(source, model, model_features=feats), repeats)[0]
         step5 = time_s(lambda: net(source, model, model_features=feats, source_graph=graph, **kw),
@@ -64,20 +89,23 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
             lambda s=s, n=steps: register(net, source, model, s,
                                           surrogate_kwargs=reverse_kwargs(net, n)), repeats)[0]
     # bookkeeping measured directly: the same 5-step loop around a surrogate that costs nothing
-    bookkeeping = time_s(lambda: register(ConstantSurrogate(H), source, model, cosine_schedule(5)),
-                         repeats)
-    # the surrogate calls a 5-step registration makes, from the medians and from the fastest runs
-    network = [5 * a + b + c for a, b, c in zip(step5, encode, encode_src, strict=True)]
-    row["bookkeeping_ms"] = 1e3 * bookkeeping[0]
-    row["bookkeeping_share_of_surrogate_calls"] = bookkeeping[0] / network[0]
-    row["bookkeeping_min_ms"] = 1e3 * bookkeeping[1]
-    row["bookkeeping_share_min"] = bookkeeping[1] / network[1]
+    constant, schedule = ConstantSurrogate(H), cosine_schedule(5)  # built once, as a Registrar does
+    bookkeeping, network, share = alternating(
+        lambda: register(constant, source, model, schedule),
+        lambda: surrogate_calls(net, source, model, kw), repeats)
+    row["bookkeeping_ms"] = 1e3 * statistics.median(bookkeeping)
+    row["bookkeeping_min_ms"] = 1e3 * min(bookkeeping)
+    row["surrogate_calls_ms"] = 1e3 * statistics.median(network)
+    row["bookkeeping_share_of_surrogate_calls"] = statistics.median(share)
+    row["bookkeeping_share_min"] = min(bookkeeping) / min(network)
     # cross-check (noisy: a difference of medians): what the full run spends beyond the calls
-    row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - network[0]) / network[0]
+    calls = 5 * step5[0] + encode[0] + encode_src[0]
+    row["residual_share_of_surrogate_calls"] = (row["register_ms"][5] / 1e3 - calls) / calls
     print(f"{name:8s} step {row['surrogate_step_ms']:.1f} ms ({step5[0] * 1e3:.1f} as called in the "
           f"reverse process, uncached {uncached * 1e3:.1f}), 5-step register "
-          f"{row['register_ms'][5]:.1f} ms, bookkeeping {bookkeeping[0] * 1e3:.2f} ms = "
+          f"{row['register_ms'][5]:.1f} ms, bookkeeping {row['bookkeeping_ms']:.2f} ms = "
           f"{100 * row['bookkeeping_share_of_surrogate_calls']:.1f}% of the surrogate calls "
+          f"({row['surrogate_calls_ms']:.1f} ms; median of per-round ratios) "
           f"({100 * row['bookkeeping_share_min']:.1f}% from the fastest runs; residual of the full "
           f"run {100 * row['residual_share_of_surrogate_calls']:+.1f}%)")
     return row
@@ -85,7 +113,7 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--checkpoints", action="store_true", help="time the shipped checkpoints")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_register.json"))
     args = ap.parse_args()
