@@ -113,6 +113,9 @@ def cmd_eval(args):
     t0 = time.perf_counter()
     result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
     print(table({name: result}))
+    for plain in ("DCP", "RPMNet"):
+        if {plain, f"Diff-{plain}"} <= set(result.methods):
+            print(_paired_line(result, plain, f"Diff-{plain}"))
     if args.batch_size > 1:
         stacked = [m for m, b in result.batch_sizes.items() if b > 1]
         print(f"ms: time per pair; {', '.join(stacked)} ran {args.batch_size} pairs per call "
@@ -126,6 +129,16 @@ def cmd_eval(args):
         print(f"saved per-instance results to {args.out}")
     print(f"total {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+def _paired_line(result, plain, diff):
+    """How the ``Diff-`` row differs from its plain row at 5 deg and 1 cm, on the same pairs."""
+    parts = []
+    for field, threshold, unit in (("re_deg", 5, " deg"), ("te_cm", 1, " cm")):
+        b = result.paired_bootstrap(plain, diff, field, threshold)
+        parts.append(f"{threshold}{unit} {b['diff']:+.2f} ({b['low']:+.2f}..{b['high']:+.2f}; "
+                     f"{b['only_b']} pairs gained, {b['only_a']} lost)")
+    return f"{diff} vs {plain}, 95% paired-bootstrap interval: " + ", ".join(parts)
 
 
 def _update_cards(result, dataset, n_pairs):

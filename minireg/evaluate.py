@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import torch
 from tqdm.auto import tqdm
 
-from .metrics import map_at, pose_errors
+from .metrics import map_at, paired_bootstrap, pose_errors
 
 ERROR_FIELDS = ("re_deg", "te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2", "add_cm", "add_pass",
                 "time_ms")
@@ -112,6 +112,10 @@ class EvalResult:
         out["re_median_deg"] = re.nanmedian().item() if re.numel() else math.nan
         out["te_median"] = te.nanmedian().item() if te.numel() else math.nan
         return out
+
+    def paired_bootstrap(self, a, b, name="re_deg", threshold=5.0, **kwargs):
+        """:func:`minireg.metrics.paired_bootstrap` of method ``b`` against ``a`` on one field."""
+        return paired_bootstrap(self.values(a, name), self.values(b, name), threshold, **kwargs)
 
     def summaries(self, **kwargs):
         """``{method: summary(method, **kwargs)}`` in evaluation order."""

@@ -119,6 +119,34 @@ def map_at(errors, thresholds):
     return out
 
 
+def paired_bootstrap(errors_a, errors_b, threshold, samples=2000, level=0.95, seed=0):
+    """How much more often method ``b`` than method ``a`` gets below ``threshold``, with a
+    percentile interval from resampling the instances (both methods' errors together: paired).
+
+    Args:
+        errors_a, errors_b: ``(K,)`` errors of two methods on the same ``K`` instances; NaN / inf
+            count as misses, as in :func:`map_at`.
+        threshold: in the units of the errors.
+        samples: bootstrap resamples; ``level``: the interval's coverage.
+    Returns:
+        dict with ``diff`` (fraction of ``b`` minus fraction of ``a``), ``low`` and ``high`` (the
+        interval), ``only_a`` and ``only_b`` (instances below the threshold for one method only).
+    """
+    a, b = _as_tensor(errors_a, "errors_a").double(), _as_tensor(errors_b, "errors_b").double()
+    if a.dim() != 1 or a.shape != b.shape or a.numel() == 0:
+        raise ValueError(f"paired_bootstrap: need two non-empty (K,) error vectors of one length, "
+                         f"got {tuple(a.shape)} and {tuple(b.shape)}")
+    idx = torch.randint(0, a.numel(), (samples, a.numel()),
+                        generator=torch.Generator().manual_seed(seed))
+    diffs = map_at(b[idx], threshold)[float(threshold)] - map_at(a[idx], threshold)[float(threshold)]
+    low, high = torch.quantile(diffs, torch.tensor([(1 - level) / 2, (1 + level) / 2],
+                                                    dtype=torch.float64)).tolist()
+    hit_a, hit_b = a < threshold, b < threshold  # NaN compares False: a miss
+    return {"diff": map_at(b, threshold)[float(threshold)] - map_at(a, threshold)[float(threshold)],
+            "low": low, "high": high, "only_a": int((hit_a & ~hit_b).sum()),
+            "only_b": int((hit_b & ~hit_a).sum())}
+
+
 def map_per_object(errors, obj_ids, thresholds):
     """:func:`map_at` per object id.
 

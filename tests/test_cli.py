@@ -34,6 +34,8 @@ def test_eval_runs_shipped_checkpoints_on_synth(capsys):
     out = capsys.readouterr().out
     for row in SHIPPED:
         assert f"| {row} " in out
+    for plain in ("DCP", "RPMNet"):  # each Diff- row against its plain row, on the same pairs
+        assert f"Diff-{plain} vs {plain}, 95% paired-bootstrap interval: 5 deg " in out
 
 
 @pytest.mark.skipif(not (CHECKPOINT_DIR / "dcp.pt").exists(), reason="checkpoints not shipped")

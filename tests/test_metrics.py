@@ -12,6 +12,7 @@ from minireg.metrics import (
     add_error,
     map_at,
     map_per_object,
+    paired_bootstrap,
     pose_errors,
     rotation_error_deg,
     translation_error_cm,
@@ -245,3 +246,19 @@ def test_pose_errors_add_pass():
     assert pose_errors(spun_H0, sample).add_cm.item() > 1.0
     del sample["model"]
     assert pose_errors(good, sample).add_cm is None
+
+
+def test_paired_bootstrap_counts_and_interval():
+    a = torch.tensor([1.0, 6.0, 7.0, float("nan"), 2.0, 9.0])
+    same = paired_bootstrap(a, a, 5, samples=200)
+    assert same == {"diff": 0.0, "low": 0.0, "high": 0.0, "only_a": 0, "only_b": 0}
+    b = torch.tensor([1.0, 4.0, 3.0, 0.5, 8.0, 9.0])  # b gains instances 1, 2, 3 and loses 4
+    out = paired_bootstrap(a, b, 5, samples=500)
+    assert (out["only_a"], out["only_b"]) == (1, 3)  # the NaN of a is a miss
+    assert out["diff"] == pytest.approx(2 / 6)
+    assert out["low"] <= out["diff"] <= out["high"]
+    many = paired_bootstrap(torch.full((40,), 6.0), torch.cat([torch.full((30,), 1.0),
+                                                              torch.full((10,), 6.0)]), 5)
+    assert many["diff"] == pytest.approx(0.75) and many["low"] > 0.5  # a clear gain excludes 0
+    with pytest.raises(ValueError, match="one length"):
+        paired_bootstrap(a, b[:3], 5)
