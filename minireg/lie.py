@@ -199,8 +199,8 @@ def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     s = torch.sqrt(s2 + tiny)
     w_safe = w - tiny + one  # w > 0 in the series branch; w = 0 at pi elsewhere
     two = _c(2.0, w)
-    factor = _blend(tiny, torch.reciprocal(w_safe) * two * (one - s2 / (_c(3.0, w) * w_safe * w_safe)),
-                    two * torch.atan2(s, w) / s)
+    series = torch.reciprocal(w_safe) * two * (one - s2 / (_c(3.0, w) * w_safe * w_safe))
+    factor = _blend(tiny, series, two * torch.atan2(s, w) / s)
     return factor * vx, factor * vy, factor * vz, factor, w
 
 
@@ -271,8 +271,8 @@ def se3_log(H):
     theta2 = x * x + y * y + z * z
     small = (theta2 < _c(_SMALL**2, theta2)).to(theta2.dtype)
     t2 = theta2 * small  # series argument, zero where unused
-    D = _blend(small, _poly(t2, 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),
-               torch.sub(_c(1.0, w), factor * w, alpha=0.5) / (theta2 + small))  # theta/2 = factor |v|/2
+    D = _blend(small, _poly(t2, 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),  # theta/2 = factor |v|/2
+               torch.sub(_c(1.0, w), factor * w, alpha=0.5) / (theta2 + small))
     c1 = _cross(x, y, z, tx, ty, tz)  # phi x t
     c2 = _cross(x, y, z, *c1)  # phi x (phi x t)
     rx, ry, rz = (torch.sub(t, a, alpha=0.5) + D * b for t, a, b in zip((tx, ty, tz), c1, c2))

@@ -8,8 +8,14 @@ import pytest
 import torch
 
 from minireg.diffusion import DiffusionConfig
-from minireg.inference import (CHECKPOINT_DIR, Registrar, card_points, load_checkpoint,
-                               save_checkpoint, shipped_methods)
+from minireg.inference import (
+    CHECKPOINT_DIR,
+    Registrar,
+    card_points,
+    load_checkpoint,
+    save_checkpoint,
+    shipped_methods,
+)
 from minireg.lie import random_se3, transform_points
 from minireg.schedules import cosine_schedule
 from minireg.train import TrainConfig, collate, train, training_inputs
