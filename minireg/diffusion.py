@@ -77,12 +77,9 @@ def q_sample(H0, t, schedule, gamma=0.1, generator=None, noise=None, gamma_trans
 
 
 def _coefficient(schedule, name, t, like):
-    """``schedule.<name>[t]``: a float for an int ``t`` (the reverse loop: no tensor indexing per
-    step), else a ``(B, 1)`` tensor for ``(B,)`` times."""
+    """``schedule.<name>[t]``: a float for an int ``t``, a ``(B, 1)`` tensor for ``(B,)`` times."""
     if isinstance(t, int):
-        if not 0 <= t <= schedule.T:
-            raise ValueError(f"time index t must lie in 0..{schedule.T}, got {t}")
-        return float(getattr(schedule, name)[t])
+        return schedule.value(name, t)
     return schedule.extract(name, t, like)[..., None]
 
 
@@ -126,16 +123,19 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
         Ht: ``(B, 4, 4)`` current poses.
         t: the time of ``Ht``: an int (as :func:`register` passes it), or a ``(B,)`` tensor.
     """
-    if not isinstance(t, int):
+    if isinstance(t, int):
+        last = t == 1
+    else:
         t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
+        last = bool(t.numel() and (t == 1).all())
     H0_hat = surrogate_pred @ Ht  # Eq. 11
-    last = t == 1 if isinstance(t, int) else bool(t.numel() and (t == 1).all())
     if last:
         return H0_hat
     twist = _posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
     if not deterministic:
         std = _coefficient(schedule, "posterior_variance", t, Ht) ** 0.5
-        twist = twist + _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot), generator) * std  # Eq. 9
+        eps = _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot), generator)
+        twist = twist + eps * std  # Eq. 9
     return se3_exp(twist)
 
 

@@ -73,7 +73,6 @@ def weighted_procrustes(source, target, weights=None, eps=1e-8):
     return torch.cat([H, bottom], dim=1)
 
 
-
 class OracleSurrogate:
     """A perfect surrogate: knows the source ``X`` and ``H0``, returns ``H0 H_t^-1`` exactly.
 

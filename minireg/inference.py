@@ -5,7 +5,7 @@ A *method* is ``method(source (N, 3) or (B, N, 3), model (M, 3) or (B, M, 3)) ->
 """
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -165,14 +165,14 @@ def ablation_methods(model="dcp", block="top", seed=0):
         return {"Random infer.": Registrar(diff_net, diffusion, steps, deterministic=False, **kw),
                 "Deterministic infer.": Registrar(diff_net, diffusion, steps, **kw)}
     if block == "steps":
-        return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw) for n in range(1, steps + 1)}
+        return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw)
+                for n in range(1, steps + 1)}
     if block == "schedule":
-        from dataclasses import replace
-
         return {f"{s.capitalize()} schedule": Registrar(diff_net, replace(diffusion, schedule=s),
                                                         steps, **kw)
                 for s in ("linear", "cosine")}
     if block == "inner":
-        return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps, surrogate_kwargs={"num_iter": k},
-                                                 **kw) for k in (1, 2, 3, 5)}
+        return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
+                                                 surrogate_kwargs={"num_iter": k}, **kw)
+                for k in (1, 2, 3, 5)}
     raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule or inner")

@@ -136,15 +136,13 @@ def paired_bootstrap(errors_a, errors_b, threshold, samples=2000, level=0.95, se
     if a.dim() != 1 or a.shape != b.shape or a.numel() == 0:
         raise ValueError(f"paired_bootstrap: need two non-empty (K,) error vectors of one length, "
                          f"got {tuple(a.shape)} and {tuple(b.shape)}")
+    gain = (b < threshold).double() - (a < threshold).double()  # +1 gained, -1 lost; NaN misses
     idx = torch.randint(0, a.numel(), (samples, a.numel()),
                         generator=torch.Generator().manual_seed(seed))
-    diffs = map_at(b[idx], threshold)[float(threshold)] - map_at(a[idx], threshold)[float(threshold)]
-    low, high = torch.quantile(diffs, torch.tensor([(1 - level) / 2, (1 + level) / 2],
-                                                    dtype=torch.float64)).tolist()
-    hit_a, hit_b = a < threshold, b < threshold  # NaN compares False: a miss
-    return {"diff": map_at(b, threshold)[float(threshold)] - map_at(a, threshold)[float(threshold)],
-            "low": low, "high": high, "only_a": int((hit_a & ~hit_b).sum()),
-            "only_b": int((hit_b & ~hit_a).sum())}
+    q = torch.tensor([(1 - level) / 2, (1 + level) / 2], dtype=torch.float64)
+    low, high = torch.quantile(gain[idx].mean(1), q).tolist()
+    return {"diff": gain.mean().item(), "low": low, "high": high,
+            "only_a": int((gain < 0).sum()), "only_b": int((gain > 0).sum())}
 
 
 def map_per_object(errors, obj_ids, thresholds):

@@ -80,6 +80,13 @@ class NoiseSchedule:
             raise ValueError(f"time index t must lie in 0..{self.T}, got {t.tolist()}")
         return getattr(self, name)[t].to(dtype=like.dtype, device=like.device)
 
+    def value(self, name, t):
+        """``getattr(self, name)[t]`` as a float, for one int time ``t`` in ``0..T`` (how the
+        reverse loop reads its coefficients: no tensor indexing per step)."""
+        if not 0 <= t <= self.T:
+            raise ValueError(f"time index t must lie in 0..{self.T}, got {t}")
+        return float(getattr(self, name)[t])
+
     def respace(self, steps):
         """A ``steps``-step schedule on evenly spaced times ``tau_1 < ... < tau_steps = T``.
 

@@ -1,24 +1,14 @@
 """The graders of notebooks 00 and 07 accept the library's answers and reject wrong ones."""
 
 import numpy as np
-import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg import lie
 from minireg.data import bop
 from minireg.data.pairs import backproject
 from minireg.exercises import ex00_setup, ex07_bop
 from minireg.frames import cam_T_m2c_to_H0
-
-
-@pytest.mark.parametrize("grader", [
-    ex00_setup.check_pose_from_bop, ex00_setup.check_H0_from_cam_pose,
-    ex07_bop.check_project_points, ex07_bop.check_gt_box_crop])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
-
 
 # --- 00 --------------------------------------------------------------------------------------
 

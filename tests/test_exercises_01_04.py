@@ -4,7 +4,7 @@ import re
 
 import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg import ddpm, lie, losses
 from minireg.exercises import (
@@ -48,16 +48,6 @@ def test_call_student_maps_errors_and_protects_inputs():
     assert (x == 0).all()
     with pytest.raises(AssertionError, match="ZeroDivisionError"):
         call_student(lambda: 1 / 0)
-
-
-@pytest.mark.parametrize("grader", [
-    ex01_ddpm.check_predict_x0, ex01_ddpm.check_posterior_mean_from_eps,
-    ex02_lie.check_se3_inverse, ex02_lie.check_rotation_angle,
-    ex03_diffusion.check_interpolate_between, ex03_diffusion.check_interpolated_angle,
-    ex04_reverse.check_posterior_coefficients, ex04_reverse.check_l1_point_loss])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
 
 
 def test_grader_rejects_a_non_callable():

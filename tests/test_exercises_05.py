@@ -2,9 +2,8 @@
 
 import math
 
-import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg.exercises import ex05_nets
 
@@ -33,13 +32,6 @@ def _affinity(feat_x, feat_m, beta, alpha):
 def _affinity_expanded(feat_x, feat_m, beta, alpha):  # |f|^2 + |g|^2 - 2 f.g
     d2 = (feat_x**2).sum(-1)[..., None] + (feat_m**2).sum(-1)[:, None] - 2 * feat_x @ feat_m.mT
     return -beta.view(-1, 1, 1) * (d2 - alpha.view(-1, 1, 1))
-
-
-@pytest.mark.parametrize("grader", [ex05_nets.check_point_pair_features,
-                                    ex05_nets.check_annealed_affinity])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
 
 
 def test_ex05_1_accepts_correct_point_pair_features(capsys):

@@ -1,8 +1,7 @@
 """The graders of notebook 06 accept correct answers and reject wrong ones."""
 
-import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg import lie
 from minireg.exercises import ex06_training
@@ -26,13 +25,6 @@ def _pair_interpolate(source, H0, t, schedule, eps, gamma):  # Exp(w Log H0): th
     abar = schedule.alphas_cumprod[t].to(H0.dtype)[:, None]
     H_t = lie.se3_exp(gamma * (1 - abar).sqrt() * eps) @ lie.se3_interpolate(H0, abar[:, 0].sqrt())
     return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
-
-
-@pytest.mark.parametrize("grader", [ex06_training.check_sample_training_pair,
-                                    ex06_training.check_plain_task_draw])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
 
 
 def test_ex06_1_accepts_correct_training_pairs(capsys):

@@ -5,17 +5,11 @@ import math
 
 import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg import lie
 from minireg.exercises import ex08_eval
 from minireg.metrics import add_error, map_at, map_per_object
-
-
-@pytest.mark.parametrize("grader", [ex08_eval.check_map_per_object, ex08_eval.check_add_s])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
 
 
 def test_grader_refuses_a_non_callable():

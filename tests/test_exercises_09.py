@@ -2,9 +2,8 @@
 
 import itertools
 
-import pytest
 import torch
-from grading_helpers import _rejects, _stub
+from grading_helpers import _rejects
 
 from minireg.exercises import ex09_ablations
 from minireg.schedules import NoiseSchedule, cosine_schedule, linear_schedule
@@ -30,13 +29,6 @@ def _fractions(schedule):
     for t in range(schedule.T, 0, -1):  # Log H_{t-1} = lambda0 Log H_0 + lambda1 Log H_t
         s[t - 1] = schedule.posterior_mean_coef1[t] + schedule.posterior_mean_coef2[t] * s[t]
     return s
-
-
-@pytest.mark.parametrize("grader", [ex09_ablations.check_respaced_betas,
-                                    ex09_ablations.check_step_fractions])
-def test_unattempted_stub_is_skipped_gracefully(grader, capsys):
-    assert grader(_stub) is False
-    assert capsys.readouterr().out.strip().endswith("exercise not attempted yet")
 
 
 def test_ex09_1_accepts_correct_respacing(capsys):

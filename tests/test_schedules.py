@@ -54,6 +54,10 @@ def test_extract_casts_and_validates():
     assert v.dtype == torch.float32 and v.shape == (2,)
     with pytest.raises(ValueError, match="0..10"):
         s.extract("betas", 11, like)
+    assert s.value("alphas_cumprod", 10) == float(s.alphas_cumprod[10])  # one int t: a float
+    for bad in (11, -1):  # a negative index would wrap silently
+        with pytest.raises(ValueError, match="0..10"):
+            s.value("betas", bad)
 
 
 def test_respace_keeps_alpha_bar_at_kept_times():

@@ -220,8 +220,9 @@ class RPMNet(nn.Module):
             return offsets.masked_fill(graph["far"], 0.0), graph
         idx = knn(scaled, self.k)
         offsets, ppf = point_pair_features(scaled, estimate_normals(scaled, idx), idx)
-        far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
-        if self._config["radius"] is not None:
+        if self._config["radius"] is None:
+            far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
+        else:
             far = ppf[..., 3:] > self._config["radius"] * self.coord_scale
             offsets, ppf = offsets.masked_fill(far, 0.0), ppf.masked_fill(far, 0.0)
         return offsets, {"net": _NET, "idx": idx, "ppf": ppf, "far": far}

@@ -118,7 +118,6 @@ def accuracy(libs, n, seed):
     return rows
 
 
-
 def timing(n, repeats, seed):
     g = torch.Generator().manual_seed(seed)
     xi = sample_xi("haar", n, g).float()

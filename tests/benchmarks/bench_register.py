@@ -15,11 +15,10 @@ import argparse
 import json
 import platform
 import statistics
-import time
 from pathlib import Path
 
 import torch
-from timing import timed
+from timing import alternating, timed
 
 from minireg.diffusion import register
 from minireg.inference import reverse_kwargs
@@ -50,19 +49,6 @@ def surrogate_calls(net, source, model, kw, steps=5):
         feats, graph = net.encode_model(model), net.encode_source(source)
         for _ in range(steps):
             net(source, model, model_features=feats, source_graph=graph, **kw)
-
-
-def alternating(fn_a, fn_b, repeats):
-    """Time ``fn_a`` and ``fn_b`` in alternation (after one warm-up each); returns the seconds of
-    each run of either and the per-round ratios ``a / b``."""
-    fn_a(), fn_b()
-    a, b = [], []
-    for _ in range(repeats):
-        for fn, out in ((fn_a, a), (fn_b, b)):
-            t0 = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - t0)
-    return a, b, [x / y for x, y in zip(a, b, strict=True)]
 
 
 def bench(name, net, repeats, n_source=512, n_model=1024):
