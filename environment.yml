@@ -9,6 +9,7 @@ dependencies:
   - pytorch>=2.2
   - cpuonly
   - numpy
+  - scipy
   - matplotlib
   - tqdm
   - pillow
