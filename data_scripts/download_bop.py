@@ -2,8 +2,10 @@
 
     python data_scripts/download_bop.py --dataset tudl --root ~/data/bop
     python data_scripts/download_bop.py --dataset lmo --parts base test_bop19 models
+    python data_scripts/download_bop.py --dataset lm --models-only   # models/obj_*.ply + info
 
-Thin CLI over :func:`minireg.data.download.download_bop` (resumable, verified, atomic).
+Thin CLI over :func:`minireg.data.download.download_bop` (resumable, verified, atomic) and, for
+``--models-only``, :func:`minireg.data.download.download_bop_models`.
 """
 
 import argparse
@@ -16,6 +18,7 @@ from minireg.data.download import (
     PLANS,
     DownloadError,
     download_bop,
+    download_bop_models,
 )
 
 
@@ -27,18 +30,25 @@ def main(argv=None):
     ap.add_argument("--base-url", default=DEFAULT_BASE_URL)
     ap.add_argument("--flat", action="store_true",
                     help=f"URLs like {FLAT_TEMPLATE} (older BOP host) instead of {HF_TEMPLATE}")
-    ap.add_argument("--parts", nargs="+", default=None,
-                    help="subset of: base models test_bop19 train_real train_pbr")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument("--parts", nargs="+", default=None,
+                       help="subset of: base models test_bop19 train_real train_pbr")
+    which.add_argument("--models-only", action="store_true",
+                       help="only the object models (models/obj_*.ply, models_info.json); "
+                       "for lmo, LM's models into ROOT/lm/models")
     ap.add_argument("--keep-archives", action="store_true")
     ap.add_argument("--retries", type=int, default=3)
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
+    options = {"base_url": args.base_url, "keep_archives": args.keep_archives,
+               "url_template": FLAT_TEMPLATE if args.flat else HF_TEMPLATE,
+               "progress": not args.quiet, "retries": args.retries}
     try:
-        path = download_bop(args.dataset, args.root, base_url=args.base_url,
-                            url_template=FLAT_TEMPLATE if args.flat else HF_TEMPLATE,
-                            parts=args.parts, keep_archives=args.keep_archives,
-                            progress=not args.quiet, retries=args.retries)
-    except DownloadError as e:
+        if args.models_only:
+            path = download_bop_models(args.dataset, args.root, **options)
+        else:
+            path = download_bop(args.dataset, args.root, parts=args.parts, **options)
+    except (DownloadError, ValueError) as e:
         sys.exit(f"error: {e}")
     print(path)
 

@@ -3,6 +3,7 @@
 import hashlib
 import importlib.util
 import io
+import json
 import re
 import socket
 import threading
@@ -17,37 +18,57 @@ from minireg.data import download as dl
 PAYLOAD = bytes(range(256)) * 4000  # ~1 MB
 
 
+SHIFT = 500  # bytes a "shift" answer starts before the asked offset
+
+
 class _Handler(BaseHTTPRequestHandler):
-    """Serves ``server.files``; paths in ``server.cut`` send half the body on their first GET."""
+    """Serves ``server.files`` with ``server.validators`` (header dicts) and ``If-Range``.
+
+    Paths in ``server.cut`` send half the body on their first GET; ``server.quirks[path]`` makes
+    the next ranged answer misbehave once: "shift" (206 from SHIFT bytes earlier), "garbled" /
+    "none" / "overrun" (bad Content-Range), "star-half" (206 of half the rest, total "*"),
+    "ignore" (200, the whole file).
+    """
 
     def do_GET(self):  # the name http.server dispatches to
         srv = self.server
         srv.log.append((self.path, self.headers.get("Range")))
-        body = srv.files.get(self.path)
+        srv.if_range.append(self.headers.get("If-Range"))
+        body, validators = srv.files.get(self.path), srv.validators.get(self.path, {})
         if body is None:
             self.send_error(404)
             return
-        start, status = 0, 200
+        n, start, status = len(body), 0, 200
         m = re.match(r"bytes=(\d+)-", self.headers.get("Range") or "")
-        if m:
+        if_range = self.headers.get("If-Range")
+        if m and (if_range is None or if_range in validators.values()):
             start, status = int(m.group(1)), 206
-            if start >= len(body):
+            if start >= n:
                 self.send_response(416)
-                self.send_header("Content-Range", f"bytes */{len(body)}")
+                self.send_header("Content-Range", f"bytes */{n}")
                 self.end_headers()
                 return
+        quirk = srv.quirks.pop(self.path, None) if status == 206 else None
+        start -= SHIFT if quirk == "shift" else 0
+        end = start + (n - start) // 2 - 1 if quirk == "star-half" else n - 1
+        status = 200 if quirk == "ignore" else status
+        start = 0 if quirk == "ignore" else start
+        content_range = {"garbled": "bytes garbage", "none": None, "overrun": f"bytes {start}-{n}/{n}",
+                         "star-half": f"bytes {start}-{end}/*"}.get(quirk, f"bytes {start}-{end}/{n}")
         self.send_response(status)
-        self.send_header("Content-Length", str(len(body) - start))
-        if status == 206:
-            self.send_header("Content-Range", f"bytes {start}-{len(body) - 1}/{len(body)}")
+        for key, value in validators.items():
+            self.send_header(key, value)
+        self.send_header("Content-Length", str(end + 1 - start))
+        if status == 206 and content_range:
+            self.send_header("Content-Range", content_range)
         self.end_headers()
         if self.path in srv.cut:
             srv.cut.discard(self.path)
-            self.wfile.write(body[start:start + (len(body) - start) // 2])
+            self.wfile.write(body[start:start + (end + 1 - start) // 2])
             self.wfile.flush()
             self.connection.shutdown(socket.SHUT_RDWR)
             return
-        self.wfile.write(body[start:])
+        self.wfile.write(body[start:end + 1])
 
     def log_message(self, *args):
         pass
@@ -57,6 +78,7 @@ class _Handler(BaseHTTPRequestHandler):
 def server():
     srv = ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
     srv.files, srv.cut, srv.log = {"/f.bin": PAYLOAD}, set(), []
+    srv.validators, srv.quirks, srv.if_range = {}, {}, []
     thread = threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True)
     thread.start()
     srv.url = f"http://127.0.0.1:{srv.server_address[1]}"
@@ -171,10 +193,218 @@ def test_half_archive_is_never_unpacked(server, tmp_path):
 
 
 def test_cli_reports_offline(tmp_path, capsys):
+    with pytest.raises(SystemExit, match="error: could not reach"):
+        _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--retries", "0",
+                  "--base-url", f"http://127.0.0.1:{_closed_port()}"])
+
+
+# --- issue 11: bytes that cannot be trusted are never renamed to the final name ---------------
+
+def _cut_once(server, dest):
+    """First call: the transfer is cut at half; returns the bytes kept in ``dest.part``."""
+    server.cut.add("/f.bin")
+    with pytest.raises(dl.DownloadError, match="cut off"):
+        dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    return (dest.parent / (dest.name + ".part")).stat().st_size
+
+
+def test_206_from_another_offset_is_rejected(server, tmp_path):
+    dest, part = tmp_path / "f.bin", tmp_path / "f.bin.part"
+    have = _cut_once(server, dest)
+    server.quirks["/f.bin"] = "shift"
+    with pytest.raises(dl.DownloadError, match=f"bytes from {have - SHIFT} when asked from {have}"):
+        dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert not dest.exists() and not part.exists(), "a misplaced 206 is neither kept nor renamed"
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert dest.read_bytes() == PAYLOAD and server.log[-1] == ("/f.bin", None)
+
+
+def test_206_from_another_offset_restarts_within_one_call(server, tmp_path):
+    server.cut.add("/f.bin")
+    server.quirks["/f.bin"] = "shift"
+    dest = dl.download_file(server.url + "/f.bin", tmp_path / "f.bin", retries=2, **OPTS)
+    assert dest.read_bytes() == PAYLOAD
+    assert [r for _, r in server.log] == [None, f"bytes={len(PAYLOAD) // 2}-", None]
+
+
+@pytest.mark.parametrize("quirk", ["garbled", "none", "overrun"])
+def test_206_without_a_valid_content_range_is_rejected(server, tmp_path, quirk):
+    dest = tmp_path / "f.bin"
+    _cut_once(server, dest)
+    server.quirks["/f.bin"] = quirk
+    with pytest.raises(dl.DownloadError, match="sent a 206 with Content-Range .*starting again"):
+        dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert not any(tmp_path.iterdir()), "neither the file, its .part nor its sidecar remain"
+    assert dl.download_file(server.url + "/f.bin", dest, **OPTS).read_bytes() == PAYLOAD
+
+
+@pytest.mark.parametrize("headers, sent", [
+    ({"ETag": '"v1"'}, '"v1"'),
+    ({"ETag": 'W/"v1"', "Last-Modified": "Tue, 01 Dec 2026 10:00:00 GMT"},
+     "Tue, 01 Dec 2026 10:00:00 GMT"),  # a weak ETag may not go into If-Range
+    ({"Last-Modified": "Tue, 01 Dec 2026 10:00:00 GMT"}, "Tue, 01 Dec 2026 10:00:00 GMT"),
+])
+def test_resume_sends_if_range_with_the_first_validator(server, tmp_path, headers, sent):
+    server.validators["/f.bin"] = headers
+    dest = tmp_path / "f.bin"
+    have = _cut_once(server, dest)
+    assert json.loads((tmp_path / "f.bin.part.json").read_text())["validator"] == sent
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert dest.read_bytes() == PAYLOAD and not (tmp_path / "f.bin.part.json").exists()
+    assert server.log[-1] == ("/f.bin", f"bytes={have}-") and server.if_range[-1] == sent
+
+
+def test_file_changed_on_the_server_is_not_spliced(server, tmp_path):
+    server.validators["/f.bin"] = {"ETag": '"v1"'}
+    dest = tmp_path / "f.bin"
+    _cut_once(server, dest)
+    new = PAYLOAD[::-1]  # same size, other bytes
+    server.files["/f.bin"], server.validators["/f.bin"] = new, {"ETag": '"v2"'}
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert server.if_range[-1] == '"v1"', "the resume asked for the version it started"
+    assert dest.read_bytes() == new, "a 200 to the ranged request replaced the .part"
+
+
+def test_server_ignoring_range_overwrites_the_part(server, tmp_path):
+    dest = tmp_path / "f.bin"
+    _cut_once(server, dest)
+    server.quirks["/f.bin"] = "ignore"
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert dest.read_bytes() == PAYLOAD
+
+
+def test_other_total_without_validator_restarts_from_zero(server, tmp_path):
+    dest = tmp_path / "f.bin"
+    have = _cut_once(server, dest)
+    new = PAYLOAD + b"more"
+    server.files["/f.bin"] = new
+    dl.download_file(server.url + "/f.bin", dest, retries=1, **OPTS)
+    assert dest.read_bytes() == new
+    assert [r for _, r in server.log][-2:] == [f"bytes={have}-", None]
+
+
+def test_complete_part_is_renamed_after_a_416(server, tmp_path):
+    dest = tmp_path / "f.bin"
+    _cut_once(server, dest)
+    (tmp_path / "f.bin.part").write_bytes(PAYLOAD)  # as if the rename had been interrupted
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert dest.read_bytes() == PAYLOAD and server.log[-1] == ("/f.bin", f"bytes={len(PAYLOAD)}-")
+
+
+def test_short_file_with_unknown_total_is_never_renamed(server, tmp_path):
+    dest, part = tmp_path / "f.bin", tmp_path / "f.bin.part"
+    _cut_once(server, dest)
+    server.quirks["/f.bin"] = "star-half"  # 206 "bytes a-b/*": the total comes from the sidecar
+    with pytest.raises(dl.DownloadError, match=f"cut off at .* of {len(PAYLOAD)} bytes"):
+        dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert not dest.exists() and len(PAYLOAD) // 2 < part.stat().st_size < len(PAYLOAD)
+    dl.download_file(server.url + "/f.bin", dest, retries=0, **OPTS)
+    assert dest.read_bytes() == PAYLOAD
+
+
+@pytest.mark.parametrize("sidecar", [None, "{not json", '{"url": "http://elsewhere/f.bin"}'])
+def test_part_without_a_matching_sidecar_is_discarded(server, tmp_path, sidecar):
+    (tmp_path / "f.bin.part").write_bytes(b"stale bytes of unknown origin")
+    if sidecar is not None:
+        (tmp_path / "f.bin.part.json").write_text(sidecar)
+    with pytest.warns(UserWarning, match=r"discarding .*f\.bin\.part.*from byte 0"):
+        dest = dl.download_file(server.url + "/f.bin", tmp_path / "f.bin", **OPTS)
+    assert dest.read_bytes() == PAYLOAD and server.log == [("/f.bin", None)]
+
+
+def test_existing_file_failing_its_checksum_is_fetched_again(server, tmp_path):
+    dest = tmp_path / "f.bin"
+    dest.write_bytes(PAYLOAD[:1000])
+    digest = hashlib.sha256(PAYLOAD).hexdigest()
+    with pytest.warns(UserWarning, match=r"f\.bin: checksum mismatch .*deleted it, downloading"):
+        dl.download_file(server.url + "/f.bin", dest, sha256=digest, **OPTS)
+    assert dest.read_bytes() == PAYLOAD and len(server.log) == 1
+    dl.download_file(server.url + "/f.bin", dest, sha256=digest, **OPTS)
+    assert len(server.log) == 1, "a file that passes its checksum is not fetched again"
+
+
+def _bad_zip(kind):
+    good = _zip({"models/info.txt": "tudl models " * 200})
+    if kind == "truncated":
+        return good[:len(good) // 2]
+    return good[:60] + bytes([good[60] ^ 0xFF]) + good[61:]  # a byte of the member's data
+
+
+@pytest.mark.parametrize("kind", ["truncated", "flipped"])
+def test_corrupt_archive_is_deleted_and_named(server, tmp_path, kind):
+    _serve_bop(server, "tudl")
+    archive = tmp_path / "archives/tudl_models.zip"
+    archive.parent.mkdir()
+    archive.write_bytes(_bad_zip(kind))  # e.g. from a run before verified downloads
+    with pytest.raises(dl.DownloadError, match=r"corrupt or truncated archive .*tudl_models\.zip"
+                                               r".*deleted it, rerun"):
+        dl.download_bop("tudl", tmp_path, base_url=server.url, parts=["models"], progress=False)
+    assert not archive.exists() and server.log == []
+    dl.download_bop("tudl", tmp_path, base_url=server.url, parts=["models"], progress=False)
+    assert (tmp_path / "tudl/models/info.txt").read_text() == "tudl models"
+
+
+@pytest.mark.parametrize("member", ["../evil.txt", "/abs/evil.txt"])
+def test_unsafe_member_paths_are_refused(tmp_path, member):
+    archive = tmp_path / "x_models.zip"
+    archive.write_bytes(_zip({member: "evil", "models/ok.txt": "ok"}))
+    with pytest.raises(dl.DownloadError, match=r"refusing to unpack .*x_models\.zip: unsafe"):
+        dl.unpack(archive, tmp_path / "ds" / "x")
+    assert not (tmp_path / "ds").exists() and not (tmp_path / "evil.txt").exists()
+    assert archive.exists(), "a refused archive is kept for inspection"
+
+
+def test_unknown_part_is_named(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown part\(s\) \['train_real'\] for 'lm'"):
+        dl.download_bop("lm", tmp_path, parts=["train_real"], progress=False)
+
+
+# --- issue 12: models only ---------------------------------------------------------------------
+
+def _serve_models(server, ds, info=True):
+    for d, part in dl.PLANS[ds]:
+        entries = {f"{part}/info.txt": part}
+        if part == "models":
+            entries = {"models/obj_000001.ply": "ply\n", "models/models_eval/obj_000001.ply": "ply\n"}
+            if info:
+                entries["models/models_info.json"] = '{"1": {"diameter": 100.0}}'
+        server.files[f"/{d}/{d}_{part}.zip"] = _zip(entries)
+
+
+@pytest.mark.parametrize("ds, home", [("tudl", "tudl"), ("lm", "lm"), ("lmo", "lm")])
+def test_download_bop_models_fetches_only_the_models(server, tmp_path, ds, home):
+    _serve_models(server, ds)
+    models = dl.download_bop_models(ds, tmp_path, base_url=server.url, progress=False)
+    assert models == tmp_path.resolve() / home / "models"
+    assert (models / "obj_000001.ply").exists() and (models / "models_info.json").exists()
+    assert server.log == [(f"/{home}/{home}_models.zip", None)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [home], "no other part, no archive"
+
+
+def test_download_bop_models_names_a_models_zip_without_info(server, tmp_path):
+    _serve_models(server, "lmo", info=False)
+    with pytest.raises(dl.DownloadError, match=r"lm_models\.zip gave no models_info\.json in"):
+        dl.download_bop_models("lmo", tmp_path, base_url=server.url, progress=False)
+
+
+def _cli():
     script = Path(__file__).resolve().parents[1] / "data_scripts/download_bop.py"
     spec = importlib.util.spec_from_file_location("download_bop_cli", script)
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
-    with pytest.raises(SystemExit, match="error: could not reach"):
-        cli.main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--retries", "0",
-                  "--base-url", f"http://127.0.0.1:{_closed_port()}"])
+    return cli
+
+
+def test_cli_models_only(server, tmp_path, capsys):
+    _serve_models(server, "tudl")
+    _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--models-only",
+                 "--base-url", server.url])
+    assert capsys.readouterr().out.strip() == str(tmp_path.resolve() / "tudl/models")
+    assert [p for p, _ in server.log] == ["/tudl/tudl_models.zip"]
+
+
+def test_cli_models_only_excludes_parts(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--models-only",
+                     "--parts", "base"])
+    assert "not allowed with argument" in capsys.readouterr().err
