@@ -5,6 +5,8 @@ A *method* is ``method(source (N, 3) or (B, N, 3), model (M, 3) or (B, M, 3)) ->
 """
 
 import json
+import numbers
+import pickle
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -22,14 +24,18 @@ SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNe
 class Registrar:
     """A trained surrogate used either once (``steps=1``, plain / DiffAug) or through Alg. 2.
 
+    Calling it with ``source (N, 3)`` and ``model (M, 3)`` returns one ``(4, 4)`` pose; with
+    ``(B, N, 3)`` and ``(B, M, 3)`` stacks, ``(B, 4, 4)``. The clouds (metres) may be tensors or
+    array-likes (numpy arrays, nested lists); they are converted to the network's dtype and device.
+
     Args:
         net: a surrogate network (``minireg.nets``).
         diffusion: its :class:`~minireg.diffusion.DiffusionConfig`; the inference schedule is a
             fresh ``steps``-step schedule of the same kind, as in the paper.
-        steps: reverse steps (1 = a single network call from the identity).
+        steps: reverse steps, an integer >= 1 (1 = a single network call from the identity).
         deterministic: Eq. 12's mean (True) or Eq. 9's sample.
-        n_source, n_model: if given, the first ``n`` points of each cloud are used (the points a
-            network was trained with; stored clouds are already random draws).
+        n_source, n_model: if given (integers >= 1), the first ``n`` points of each cloud are used
+            (the points a network was trained with; stored clouds are already random draws).
         surrogate_kwargs: passed to every network call; by default :func:`reverse_kwargs`.
     """
 
@@ -37,6 +43,10 @@ class Registrar:
 
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
                  n_model=None, surrogate_kwargs=None):
+        _check_count(steps, "steps")
+        for name, n in (("n_source", n_source), ("n_model", n_model)):
+            if n is not None:
+                _check_count(n, name)
         self.net = net.eval()
         self.surrogate_kwargs = reverse_kwargs(net, steps) if surrogate_kwargs is None \
             else surrogate_kwargs
@@ -48,12 +58,16 @@ class Registrar:
         self.schedule = make_schedule(self.diffusion.schedule, steps)
 
     def __call__(self, source, model, return_trajectory=False):
+        p = next(self.net.parameters())
+        source, model = _as_cloud(source, "source", p), _as_cloud(model, "model", p)
+        if source.dim() != model.dim():
+            raise ValueError(f"'source' {tuple(source.shape)} and 'model' {tuple(model.shape)} must "
+                             "both be single clouds (N, 3) or both stacks (B, N, 3)")
         single = source.dim() == 2
         if single:
             source, model = source[None], model[None]
-        p = next(self.net.parameters())
         source, model = source[:, :self.n_source], model[:, :self.n_model]
-        out = register(self.net, source.to(p), model.to(p), self.schedule,
+        out = register(self.net, source, model, self.schedule,
                        deterministic=self.deterministic, return_trajectory=return_trajectory,
                        generator=self.generator, gamma=self.diffusion.gamma,
                        gamma_trans=self.diffusion.gamma_trans, gamma_rot=self.diffusion.gamma_rot,
@@ -61,6 +75,32 @@ class Registrar:
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out
+
+
+def _check_count(value, name):
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"'{name}' must be an integer >= 1, got {value!r}")
+
+
+def _as_cloud(points, name, like):
+    """``points`` ``(N, 3)`` or ``(B, N, 3)`` as a tensor with the dtype and device of ``like``.
+
+    Accepts tensors and array-likes (numpy arrays, nested lists or tuples of numbers); anything
+    else raises ``TypeError``, other shapes ``ValueError``, both naming ``name``.
+    """
+    takes = "a tensor, numpy array or nested list of shape (N, 3) or (B, N, 3)"
+    if not isinstance(points, torch.Tensor):
+        if not (hasattr(points, "__array__") or isinstance(points, (list, tuple))):
+            raise TypeError(f"'{name}' must be {takes}, got {type(points).__name__}")
+        try:
+            points = torch.as_tensor(points, dtype=like.dtype, device=like.device)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise TypeError(f"'{name}' must be {takes} of numbers; converting it failed: {e}") \
+                from None
+    if points.dim() not in (2, 3) or points.shape[-1] != 3:
+        raise ValueError(f"'{name}' must have shape (N, 3) or (B, N, 3), got {tuple(points.shape)}")
+    return points.to(like)
 
 
 def reverse_kwargs(net, steps):
@@ -85,13 +125,86 @@ def card_points(card):
     return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
+#: What :func:`save_checkpoint` writes into the ``.pt`` file.
+CHECKPOINT_KEYS = ("net", "net_config", "diffusion", "state_dict")
+
+
 def save_checkpoint(path, net, model_name, diffusion, card):
-    """Write ``path`` (``.pt``: weights + config) and ``path.with_suffix('.json')`` (the card)."""
+    """Write ``path`` (``.pt``: weights + config) and ``path.with_suffix('.json')`` (the card).
+
+    Raises ``ValueError`` (before writing anything) if ``diffusion.inference_steps`` is not an
+    integer >= 1: a checkpoint that could only fail when used is not written.
+    """
+    _check_count(diffusion.inference_steps, "inference_steps")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"net": model_name, "net_config": net.config(), "diffusion": asdict(diffusion),
                 "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, path)
     path.with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=False) + "\n")
+
+
+def _read_checkpoint(path, device):
+    """The dict of :data:`CHECKPOINT_KEYS` in ``path``; ``ValueError`` naming the file otherwise."""
+    try:  # weights_only: the file holds only names, plain configs and tensors
+        state = torch.load(path, map_location=device, weights_only=True)
+    except EOFError:
+        raise ValueError(f"checkpoint {path} cannot be read: the file is empty or truncated") \
+            from None
+    except pickle.UnpicklingError:  # torch's message suggests weights_only=False: not for this
+        raise ValueError(f"checkpoint {path} cannot be read: not a torch.save file of tensors and "
+                         "plain data (random bytes, text such as JSON, or pickled objects)") \
+            from None
+    except (OSError, RuntimeError, ValueError) as e:  # e.g. a truncated zip, a folder
+        raise ValueError(f"checkpoint {path} cannot be read (corrupt or truncated?): "
+                         f"{type(e).__name__}: {str(e).partition(chr(10))[0]}") from None
+    problem = _checkpoint_problem(state)
+    if problem:
+        raise ValueError(f"{path} is not a minireg checkpoint: {problem}")
+    return state
+
+
+def _checkpoint_problem(state):
+    """Why ``state`` is not what :func:`save_checkpoint` writes, or ``""`` if it is."""
+    if not isinstance(state, dict):
+        return f"it holds a {type(state).__name__}, not a dict with the keys {list(CHECKPOINT_KEYS)}"
+    if state and all(isinstance(v, torch.Tensor) for v in state.values()):
+        return (f"it is a bare state_dict (a dict of tensors); save_checkpoint also stores "
+                f"{list(CHECKPOINT_KEYS[:3])}")
+    missing = [key for key in CHECKPOINT_KEYS if key not in state]
+    if missing:
+        return f"missing key(s) {missing} (it has {sorted(map(str, state))})"
+    kinds = {"net": str, "net_config": dict, "diffusion": dict, "state_dict": dict}
+    wrong = [f"'{key}' must be a {kind.__name__}, got {type(state[key]).__name__}"
+             for key, kind in kinds.items() if not isinstance(state[key], kind)]
+    return "; ".join(wrong)
+
+
+def _diffusion_config(stored, path):
+    """The stored ``DiffusionConfig``, with its ``inference_steps`` checked."""
+    try:
+        diffusion = DiffusionConfig(**stored)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint {path}: 'diffusion' does not fit DiffusionConfig: {e}") \
+            from None
+    try:
+        _check_count(diffusion.inference_steps, "inference_steps")
+    except ValueError as e:
+        raise ValueError(f"checkpoint {path}: {e}") from None
+    return diffusion
+
+
+def _read_card(card_path):
+    """The card next to a checkpoint as a dict (``{}`` if there is none)."""
+    if not card_path.exists():
+        return {}
+    try:
+        card = json.loads(card_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"checkpoint card {card_path} cannot be read as JSON: {e}") from None
+    kind = "" if isinstance(card, dict) else type(card).__name__
+    if kind:
+        raise ValueError(f"checkpoint card {card_path} must hold a JSON object, got {kind}")
+    return card
 
 
 def load_checkpoint(name_or_path, expect=None, device="cpu"):
@@ -100,6 +213,10 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
     Args:
         expect: optional dict of network constructor arguments the caller relies on; a mismatch
             with the stored config raises ``ValueError`` listing the differing keys.
+    Raises:
+        FileNotFoundError: no such file (the message lists the shipped checkpoints).
+        ValueError: naming the file, if it cannot be read, is not a minireg checkpoint (see
+            :func:`save_checkpoint`), does not fit its stored network, or its card is not JSON.
     """
     path = Path(name_or_path)
     if not path.suffix:
@@ -107,21 +224,23 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
     if not path.exists():
         known = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
         raise FileNotFoundError(f"no checkpoint at {path}; shipped checkpoints: {known}")
-    state = torch.load(path, map_location=device, weights_only=False)
+    state = _read_checkpoint(path, device)
     cfg = state["net_config"]
     if expect:
         diff = {k: (cfg.get(k), v) for k, v in expect.items() if cfg.get(k) != v}
         if diff:
             raise ValueError(f"checkpoint {path.name} was trained with a different config "
                              f"(key: stored vs expected): {diff}")
-    net = build_surrogate(state["net"], **cfg)
+    try:
+        net = build_surrogate(state["net"], **cfg)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint {path}: cannot build {state['net']!r}({cfg}): {e}") from None
     try:
         net.load_state_dict(state["state_dict"])
     except RuntimeError as e:
         raise ValueError(f"checkpoint {path.name} does not fit {state['net']}({cfg}): {e}") from None
-    card_path = path.with_suffix(".json")
-    card = json.loads(card_path.read_text()) if card_path.exists() else {}
-    return net.to(device).eval(), DiffusionConfig(**state["diffusion"]), card
+    diffusion = _diffusion_config(state["diffusion"], path)
+    return net.to(device).eval(), diffusion, _read_card(path.with_suffix(".json"))
 
 
 def shipped_methods(names=None, steps=None):

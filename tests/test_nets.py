@@ -1,12 +1,14 @@
 """Tests for minireg.nets: shared pieces against oracles, then both surrogate networks."""
 
 import json
+import warnings
 
 import pytest
 import torch
 
 from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_points
 from minireg.nets import DCP, RPMNet, build_surrogate
+from minireg.nets import common as nets_common
 from minireg.nets.common import (
     _running_max,
     check_cloud,
@@ -372,3 +374,33 @@ def test_other_bad_arguments():
     with pytest.raises(ValueError, match="'num_iter' must be >= 1"):
         source, model, _ = make_pairs(B=1)
         small_net("rpmnet")(source, model, num_iter=0)
+
+
+def test_check_cloud_warns_once_per_name_about_clouds_not_in_metres(monkeypatch):
+    monkeypatch.setattr(nets_common, "_warned_extent", set())  # forget earlier warnings
+    g = torch.Generator().manual_seed(13)
+    metres = ellipsoid(100, g)[None]  # about 16 cm across
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_cloud(metres, "model")
+        check_cloud(metres * 30, "model")  # about 4.7 m: below the 5 m limit
+    with pytest.warns(UserWarning, match=r"'model' spans 1\d\d\.\d \(.*\), more than 5 m: minireg "
+                                         r"expects metres; is 'model' in millimetres\?"):
+        assert check_cloud(metres * 1000, "model") is not None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_cloud(metres * 1000, "model")  # once per cloud name
+    with pytest.warns(UserWarning, match="'source' spans"):
+        check_cloud(metres * 1000, "source")
+
+
+def test_check_cloud_tells_an_overflowing_span_from_non_finite_points(monkeypatch):
+    monkeypatch.setattr(nets_common, "_warned_extent", set())
+    huge = torch.tensor([[[-3e38, 0.0, 0.0], [3e38, 0.0, 0.0]]])  # finite; max - min is inf
+    with pytest.warns(UserWarning, match="'points' spans inf"):
+        check_cloud(huge, "points")
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        cloud = huge.clone()
+        cloud[0, 1, 2] = bad
+        with pytest.raises(ValueError, match="'points' contains NaN or infinite"):
+            check_cloud(cloud, "points")

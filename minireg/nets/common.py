@@ -1,6 +1,7 @@
 """Pieces shared by the surrogate registration networks (DCP, RPMNet).
 
-* input checks that raise ``ValueError`` naming the offending argument;
+* input checks that raise ``ValueError`` naming the offending argument, and warn (once per cloud
+  name) about clouds too large to be in metres;
 * k-nearest-neighbour graphs (``torch.cdist`` + ``topk``) and neighbour gathering;
 * PCA normals oriented away from the cloud's centroid, and point-pair features (PPF);
 * the weighted Procrustes solve, which lives in :mod:`minireg.geometry` and is re-exported here;
@@ -10,6 +11,8 @@ Shapes: ``B`` batch, ``N``/``M`` points, ``k`` neighbours, ``C`` channels; point
 """
 
 import itertools
+import math
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -17,12 +20,21 @@ from torch import nn
 
 from minireg.geometry import weighted_procrustes  # noqa: F401  (re-exported for the nets)
 
+#: A cloud spanning more than this many metres (largest ``max - min`` over the axes) is probably
+#: in millimetres: :func:`check_cloud` warns, once per process for each cloud name.
+MAX_EXTENT_M = 5.0
+_warned_extent = set()  # cloud names already warned about
+
 
 def check_cloud(points, name, min_points=1, dtype=None):
     """Validate a batched point cloud ``(B, N, 3)``; raises ``ValueError`` naming ``name``.
 
+    A cloud wider than :data:`MAX_EXTENT_M` (probably millimetres) gets a ``UserWarning`` naming
+    ``name``, once per process for each name. The finite check and the extent share one
+    ``aminmax`` pass.
+
     Args:
-        points: the tensor to check.
+        points: the tensor to check, metres.
         name: argument name used in the error messages.
         min_points: smallest allowed ``N`` (e.g. the neighbourhood size ``k``).
         dtype: required dtype (the network's parameter dtype), or ``None`` for any float.
@@ -42,8 +54,16 @@ def check_cloud(points, name, min_points=1, dtype=None):
     if points.shape[1] < min_points:
         raise ValueError(f"'{name}' has {points.shape[1]} points, fewer than the {min_points} "
                          "neighbours the network needs")
-    if not torch.isfinite(points).all():
+    lo, hi = torch.aminmax(points.detach(), dim=1)  # (B, 3) each; NaN and inf propagate
+    extent = float((hi - lo).amax())
+    # a non-finite extent from finite coordinates is a span that overflows: warned about below
+    if not math.isfinite(extent) and not torch.isfinite(points).all():
         raise ValueError(f"'{name}' contains NaN or infinite coordinates")
+    if extent > MAX_EXTENT_M and name not in _warned_extent:
+        _warned_extent.add(name)
+        warnings.warn(f"'{name}' spans {extent:.4g} (its largest max - min over the axes), more "
+                      f"than {MAX_EXTENT_M:g} m: minireg expects metres; is '{name}' in "
+                      "millimetres?", stacklevel=3)
     return points
 
 

@@ -1,0 +1,225 @@
+"""Tests for minireg.inference: the Registrar's inputs, and checkpoints that are bad or foreign."""
+
+import json
+import pickle
+import warnings
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import torch
+
+from minireg.diffusion import DiffusionConfig
+from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+from minireg.lie import random_se3, transform_points
+from minireg.nets import build_surrogate
+from minireg.nets import common as nets_common
+
+TINY_DCP = {"k": 8, "edge_channels": [16, 16], "emb_dims": 16, "heads": 2, "ff_dims": 32}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def fresh_units_warning(monkeypatch):
+    """Forget which clouds were already warned about, so this test sees the warning."""
+    monkeypatch.setattr(nets_common, "_warned_extent", set())
+
+
+def tiny_net():
+    torch.manual_seed(0)
+    return build_surrogate("dcp", **TINY_DCP).eval()
+
+
+def pair(B=2, N=40, seed=0):
+    """``(B, N, 3)`` source and model clouds (metres, ~10 cm objects)."""
+    g = torch.Generator().manual_seed(seed)
+    model = 0.05 * torch.randn(B, N, 3, generator=g)
+    H = random_se3(B, trans_scale=0.02, generator=g)
+    return transform_points(torch.linalg.inv(H), model), model
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A tiny checkpoint written by ``save_checkpoint``, and its network."""
+    net = tiny_net()
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, net, "dcp", DiffusionConfig(), {"name": "tiny"})
+    return path, net
+
+
+# ---------------------------------------------------------------- Registrar inputs
+
+
+def test_registrar_takes_numpy_arrays_and_nested_lists():
+    source, model = pair()
+    reg = Registrar(tiny_net(), steps=2)
+    H = reg(source, model)
+    H1 = reg(source[1], model[1])
+    np.testing.assert_allclose(reg(source.double().numpy(), model.numpy()), H, atol=1e-6)
+    np.testing.assert_allclose(reg(source[1].tolist(), model[1].tolist()), H1, atol=1e-6)
+    out = reg(source[1].numpy(), model[1].tolist())
+    assert isinstance(out, torch.Tensor) and out.shape == (4, 4) and out.dtype == torch.float32
+    H64 = Registrar(tiny_net().double(), steps=2)(source.numpy(), model.numpy())
+    assert H64.dtype == torch.float64 and H64.shape == (2, 4, 4)
+
+
+def test_registrar_rejects_what_it_cannot_take():
+    source, model = pair()
+    reg = Registrar(tiny_net(), steps=1)
+    with pytest.raises(TypeError, match=r"'source' must be a tensor, numpy array or nested list"):
+        reg("cloud.ply", model)
+    with pytest.raises(TypeError, match=r"'model' must be .* got dict"):
+        reg(source, {"points": model})
+    with pytest.raises(TypeError, match="'model' must be .* got NoneType"):
+        reg(source, None)
+    with pytest.raises(TypeError, match="'source' must be .* of numbers; converting it failed"):
+        reg([[0.0, 0.0, 0.0], [1.0, 2.0]], model[0])  # ragged
+    with pytest.raises(TypeError, match="'model' must be .* of numbers"):
+        reg(source[0], np.array([["a", "b", "c"]] * 40))
+    with pytest.raises(ValueError, match=r"'source' must have shape \(N, 3\) or \(B, N, 3\), "
+                                         r"got \(40, 2\)"):
+        reg(source[0, :, :2].numpy(), model[0])
+    with pytest.raises(ValueError, match=r"'model' must have shape .* got \(120,\)"):
+        reg(source[0], model[0].reshape(-1))
+    with pytest.raises(ValueError, match="both be single clouds"):
+        reg(source[0], model)
+
+
+@pytest.mark.parametrize("steps", [0, -1, 2.5, True, "5"])
+def test_registrar_rejects_steps_below_one(steps):
+    with pytest.raises(ValueError, match="'steps' must be an integer >= 1"):
+        Registrar(tiny_net(), steps=steps)
+
+
+def test_registrar_rejects_bad_point_counts():
+    with pytest.raises(ValueError, match="'n_source' must be an integer >= 1, got -5"):
+        Registrar(tiny_net(), n_source=-5)  # would silently drop the last 5 points
+    with pytest.raises(ValueError, match="'n_model' must be an integer >= 1, got 0"):
+        Registrar(tiny_net(), n_model=0)
+
+
+# ---------------------------------------------------------------- clouds not in metres
+
+
+def test_clouds_in_millimetres_warn_once_naming_the_cloud(fresh_units_warning):
+    source, model = pair()
+    reg = Registrar(tiny_net(), steps=2)
+    with pytest.warns(UserWarning, match=r"'model' spans .* more than 5 m: minireg expects metres"):
+        reg(source, model * 1000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reg(source, model * 1000)  # once per process per cloud name
+        reg(source, model)  # metres: no warning
+    with pytest.warns(UserWarning, match=r"'source' spans \d+"):
+        reg(source * 1000, model)
+
+
+@pytest.mark.parametrize("name", ["dcp", "rpmnet"])
+def test_every_surrogate_warns_about_millimetres(name, fresh_units_warning):
+    source, model = pair()
+    torch.manual_seed(0)
+    net = build_surrogate(name, k=8).eval()
+    with torch.no_grad(), pytest.warns(UserWarning, match="'source' spans .* expects metres"):
+        net(source * 1000, model)
+
+
+def test_metre_clouds_do_not_warn(fresh_units_warning):
+    source, model = pair()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Registrar(tiny_net(), steps=2)(source * 10, model * 10)  # 2-3 m across: still metres
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+def test_shipped_checkpoint_still_loads_by_name():
+    if not (CHECKPOINT_DIR / "diff-dcp.pt").exists():
+        pytest.skip("checkpoints not shipped")
+    net, diffusion, card = load_checkpoint("diff-dcp")
+    assert card["name"] == "diff-dcp" and diffusion.inference_steps >= 1
+    assert not net.training
+
+
+def test_good_checkpoint_round_trips(checkpoint):
+    path, net = checkpoint
+    net2, diffusion, card = load_checkpoint(path)
+    assert card == {"name": "tiny"} and diffusion == DiffusionConfig()
+    for key, value in net.state_dict().items():
+        assert torch.equal(net2.state_dict()[key], value), key
+
+
+def _write(path, data):
+    path.write_bytes(data) if isinstance(data, bytes) else path.write_text(data)
+    return path
+
+
+def test_corrupt_checkpoints_name_the_file(checkpoint, tmp_path):
+    good = checkpoint[0].read_bytes()
+    rng = np.random.default_rng(0)
+    cases = {
+        "truncated.pt": good[: len(good) // 2],
+        "random.pt": rng.bytes(4096),
+        "empty.pt": b"",
+        "card.json": json.dumps({"name": "tiny"}),
+        "pickled.pt": pickle.dumps({"net": "dcp", "weights": Fraction(1, 3)}, protocol=2),
+    }
+    for name, data in cases.items():
+        path = _write(tmp_path / name, data)
+        with pytest.raises(ValueError, match=rf"checkpoint .*{name} cannot be read"):
+            load_checkpoint(path)
+    (tmp_path / "folder.pt").mkdir()
+    with pytest.raises(ValueError, match="folder.pt cannot be read"):
+        load_checkpoint(tmp_path / "folder.pt")
+
+
+def test_foreign_checkpoints_say_what_is_missing(checkpoint, tmp_path):
+    net = checkpoint[1]
+    stored = torch.load(checkpoint[0], weights_only=True)
+    cases = [
+        (net.state_dict(), "bare.pt", "is not a minireg checkpoint: it is a bare state_dict"),
+        ({"epoch": 3, "weights": net.state_dict()}, "other.pt", r"missing key\(s\) \['net', "),
+        ({k: v for k, v in stored.items() if k != "diffusion"}, "nodiff.pt",
+         r"missing key\(s\) \['diffusion'\]"),
+        ([1, 2, 3], "list.pt", "it holds a list, not a dict"),
+        ({**stored, "net_config": [16]}, "cfg.pt", "'net_config' must be a dict, got list"),
+        ({**stored, "net": "pointnetlk"}, "net.pt", "cannot build 'pointnetlk'"),
+        ({**stored, "net_config": {**stored["net_config"], "depth": 3}}, "kw.pt",
+         "cannot build 'dcp'.*depth"),
+        ({**stored, "diffusion": {"steps": 5}}, "dc.pt", "'diffusion' does not fit DiffusionConfig"),
+        ({**stored, "diffusion": {**stored["diffusion"], "inference_steps": 0}}, "zero.pt",
+         "inference_steps"),
+    ]
+    for obj, name, message in cases:
+        torch.save(obj, tmp_path / name)
+        with pytest.raises(ValueError, match=message) as info:
+            load_checkpoint(tmp_path / name)
+        assert name in str(info.value)
+
+
+def test_a_card_that_is_not_json_names_the_card(checkpoint, tmp_path):
+    path = tmp_path / "carded.pt"
+    path.write_bytes(checkpoint[0].read_bytes())
+    path.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"card .*carded.json cannot be read as JSON"):
+        load_checkpoint(path)
+    path.with_suffix(".json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="must hold a JSON object, got list"):
+        load_checkpoint(path)
+
+
+@pytest.mark.parametrize("steps", [0, -3])
+def test_save_checkpoint_rejects_inference_steps_below_one(steps, tmp_path):
+    path = tmp_path / "bad.pt"
+    diffusion = DiffusionConfig()
+    object.__setattr__(diffusion, "inference_steps", steps)  # as `--inference-steps 0` made it
+    with pytest.raises(ValueError, match=f"'inference_steps' must be an integer >= 1, got {steps}"):
+        save_checkpoint(path, tiny_net(), "dcp", diffusion, {})
+    assert not path.exists() and not path.with_suffix(".json").exists()
