@@ -193,3 +193,149 @@ def test_pairs_from_release_layout(real_like):
     np.testing.assert_allclose(s["source_centroid"], pts.reshape(-1, 3).mean(0), atol=1e-6)
     assert s["model_diameter"] == pytest.approx(0.173205) and s["symmetric"]
     assert s["model"].abs().max() <= 0.0501  # metres
+
+
+# ---- issue 11: rotations, intrinsics, malformed entries, targets -----------------------------
+
+def _edit_gt(root, fn, name="scene_gt.json"):
+    """Apply ``fn`` to the parsed ``test/000002/{name}`` of the fixture and write it back."""
+    path = root / "lmo/test/000002" / name
+    data = json.loads(path.read_text())
+    fn(data)
+    _dump(path, data)
+
+
+def _read(root):
+    return bop.read_scene(bop.BopPaths.from_root(root / "lmo"), "test", 2)
+
+
+REFLECTION = [1, 0, 0, 0, 1, 0, 0, 0, -1]
+NOT_ROTATIONS = {"zeros": [0] * 9, "reflection": REFLECTION, "2I": [2, 0, 0, 0, 2, 0, 0, 0, 2],
+                 "1.1R": [1.1 * r for r in R_ROW], "nan": [float("nan")] + R_ROW[1:]}
+
+
+@pytest.mark.parametrize("name", NOT_ROTATIONS)
+def test_no_rotation_is_rejected_naming_the_instance(real_like, name):
+    def bad(gt):
+        gt["3"][1]["cam_R_m2c"] = NOT_ROTATIONS[name]
+
+    _edit_gt(real_like, bad)
+    with pytest.raises(bop.BopFormatError,
+                       match=r"scene_gt.json \(image 3, instance 1\): cam_R_m2c (is no rotation|has "
+                             r"non-finite)"):
+        _read(real_like)
+    with pytest.raises(bop.BopFormatError, match="is no rotation|non-finite"):
+        bop.pose_from_bop(NOT_ROTATIONS[name], [0, 0, 500])
+
+
+def test_near_rotation_is_projected_onto_SO3(real_like):
+    """TUD-L-like: det(R) = 1.0115 (a scaled rotation) and a small non-orthogonal perturbation."""
+    R = np.array(R_ROW).reshape(3, 3)
+    scaled = (R * 1.0115 ** (1 / 3)).reshape(-1).tolist()
+    skew = (R + np.array([[0, 0.01, 0], [0, 0, 0], [0, 0, 0]])).reshape(-1).tolist()
+
+    def near(gt):
+        gt["3"][0]["cam_R_m2c"], gt["3"][1]["cam_R_m2c"] = scaled, skew
+
+    _edit_gt(real_like, near)
+    g0, g1 = _read(real_like).gt[3]
+    for g in (g0, g1):
+        Rp = g.cam_T_m2c[:3, :3]
+        np.testing.assert_allclose(Rp.T @ Rp, np.eye(3), atol=1e-12)
+        assert np.linalg.det(Rp) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(g0.cam_T_m2c[:3, :3], R, atol=1e-12)  # the nearest rotation
+    s2 = 1.0115 ** (2 / 3)
+    assert g0.rot_deviation == pytest.approx(np.sqrt(3) * (s2 - 1))  # ||(s^2 - 1) I||_F, ~0.0133
+    assert 0.005 < g1.rot_deviation < bop.ROT_TOL
+    np.testing.assert_allclose(g0.cam_T_m2c[:3, 3], [0.01, -0.02, 0.8])  # translation untouched
+    # an exact rotation is used as stored, bit for bit
+    assert np.array_equal(bop.pose_from_bop(R_ROW, [0, 0, 1])[:3, :3], R)
+    assert bop.rotation_from_bop(R_ROW)[1] == 0.0
+
+
+BAD_CAMERAS = {
+    "singular_K": ({"cam_K": K_ROW[:6] + [0.0, 0.0, 0.0]}, "singular"),
+    "depth_scale_null": ({"cam_K": K_ROW, "depth_scale": None}, "depth_scale .*None"),
+    "depth_scale_zero": ({"cam_K": K_ROW, "depth_scale": 0}, "depth_scale .*0"),
+    "depth_scale_negative": ({"cam_K": K_ROW, "depth_scale": -0.1}, "depth_scale .*-0.1"),
+    "depth_scale_inf": ({"cam_K": K_ROW, "depth_scale": float("inf")}, "depth_scale .*inf"),
+    "depth_scale_text": ({"cam_K": K_ROW, "depth_scale": "x"}, "depth_scale .*'x'"),
+    "not_an_object": ([1, 2], "expected an object"),
+}
+
+
+@pytest.mark.parametrize("name", BAD_CAMERAS)
+def test_bad_scene_camera_names_file_and_image(real_like, name):
+    entry, msg = BAD_CAMERAS[name]
+    path = real_like / "lmo/test/000002/scene_camera.json"
+    with pytest.raises(bop.BopFormatError, match=rf"scene_camera.json: image 3.*{msg}"):
+        bop.camera_from_bop(entry, path, 3)
+    _dump(path, {"3": entry})
+    scene = _read(real_like)
+    assert 3 not in scene.cameras and "scene_camera.json: image 3" in scene.camera_errors[3]
+    from minireg.data.pairs import build_pairs  # the builder skips the image, naming it
+
+    pairs = build_pairs(real_like / "lmo", n_source=16, n_model=64, min_points=4, cache=False)
+    assert len(pairs) == 0 and pairs.report.skipped == {"bad_intrinsics": 1}
+    assert "scene_camera.json: image 3" in pairs.report.examples["bad_intrinsics"][0]
+
+
+@pytest.mark.parametrize("value", [None, 0, -1.0, "x"])
+def test_bad_camera_json_depth_scale(real_like, value):
+    cam = json.loads((real_like / "lmo/camera.json").read_text())
+    _dump(real_like / "lmo/camera.json", {**cam, "depth_scale": value})
+    with pytest.raises(bop.BopFormatError, match=r"camera.json: depth_scale must be"):
+        bop.read_camera_json(real_like / "lmo")
+
+
+def _drop_t(gt):
+    del gt["3"][1]["cam_t_m2c"]
+
+
+def _short_R(gt):
+    gt["3"][1]["cam_R_m2c"] = R_ROW[:8]
+
+
+def _bad_obj(gt):
+    gt["3"][1]["obj_id"] = "five"
+
+
+def _unwrapped(gt):  # one entry where the list of entries belongs (its 3 keys vs 2 infos)
+    gt["3"] = gt["3"][0]
+
+
+@pytest.mark.parametrize("edit, msg", [
+    (_drop_t, r"\(image 3, instance 1\): malformed entry \(no cam_t_m2c\)"),
+    (_short_R, r"\(image 3, instance 1\): cam_R_m2c must have 9 numbers, got 8"),
+    (_bad_obj, r"\(image 3, instance 1\): malformed entry \(obj_id 'five'\)"),
+    (_unwrapped, r": image 3 is no list of instances")])
+def test_malformed_gt_entry_is_blamed_not_the_info_count(real_like, edit, msg):
+    _edit_gt(real_like, edit)
+    if edit is not _unwrapped:  # (it has 3 keys against 2 infos already)
+        _edit_gt(real_like, lambda info: info["3"].append(info["3"][0]), "scene_gt_info.json")
+    # the counts differ, but the malformed entry itself is named
+    with pytest.raises(bop.BopFormatError, match=r"scene_gt.json ?" + msg):
+        _read(real_like)
+
+
+def test_info_problems_name_scene_gt_info(real_like):
+    _edit_gt(real_like, lambda info: info["3"][1].pop("visib_fract"), "scene_gt_info.json")
+    with pytest.raises(bop.BopFormatError,
+                       match=r"scene_gt_info.json \(image 3, instance 1\): malformed entry"):
+        _read(real_like)
+    _edit_gt(real_like, lambda info: info["3"].pop(), "scene_gt_info.json")
+    with pytest.raises(bop.BopFormatError, match="scene_gt_info.json: image 3 has 1 entries"):
+        _read(real_like)
+
+
+def test_targets_with_bad_inst_count_are_kept_with_their_problem(real_like):
+    path = real_like / "lmo/test_targets_bop19.json"
+    good = {"im_id": 3, "obj_id": 5, "scene_id": 2}
+    _dump(path, [{**good, "inst_count": n} for n in (-1, 0, 1.5, True, "2", 2.0, 1)])
+    tgs = bop.read_targets(path)
+    assert [t.inst_count for t in tgs] == [0, 0, 0, 0, 0, 2, 1]
+    assert [t.problem is None for t in tgs] == [False] * 5 + [True] * 2
+    assert tgs[0].problem == "inst_count -1 is not a positive integer"
+    _dump(path, [good])
+    with pytest.raises(bop.BopFormatError, match=r"test_targets_bop19.json target 0: malformed"):
+        bop.read_targets(path)

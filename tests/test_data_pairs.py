@@ -1,6 +1,7 @@
 """Pairs from a tiny synthetic BOP dataset: H0 correctness, skips, cache, dataset augmentation."""
 
 import json
+import os
 import shutil
 import time
 
@@ -247,3 +248,162 @@ def test_augmentation_is_seeded_per_epoch(test_pairs):
     assert torch.equal(a, b) and not torch.equal(a, c)
     with pytest.raises(ValueError, match="asked for"):
         PairDataset(test_pairs, n_source=10_000)
+
+
+# ---- issue 11: cache key and corrupt caches -------------------------------------------------
+
+CACHED = {"n_source": 64, "n_model": 128}
+
+
+def _first_files(root):
+    """Paths of the first target's depth, mask and model files."""
+    tg, g, _ = _first_instance(root)
+    paths = bop.BopPaths.from_root(root)
+    return {"depth": paths.depth("test", tg.scene_id, tg.im_id),
+            "mask": paths.mask("test", tg.scene_id, tg.im_id, g.inst_id),
+            "model": paths.model(tg.obj_id)}
+
+
+def _bump_mtime(path):
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+
+
+EDITS = {
+    "scene_camera_touched": lambda root: _bump_mtime(root / "test/000001/scene_camera.json"),
+    "depth_deleted": lambda root: _first_files(root)["depth"].unlink(),
+    "mask_deleted": lambda root: _first_files(root)["mask"].unlink(),
+    "model_touched": lambda root: _bump_mtime(_first_files(root)["model"]),
+    "model_deleted": lambda root: _first_files(root)["model"].unlink(),
+    "mask_chmod": lambda root: _first_files(root)["mask"].chmod(0o600),
+}
+
+
+@pytest.mark.parametrize("edit", EDITS)
+def test_cache_key_sees_every_input_file(copy, tmp_path, edit):
+    first = build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED)
+    assert build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED).from_cache
+    EDITS[edit](copy)
+    after = build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED)
+    assert not after.from_cache and after.cache_path != first.cache_path
+
+
+@pytest.mark.parametrize("name, reason", [("mask", "missing_mask"), ("depth", "missing_depth"),
+                                          ("model", "bad_model")])
+def test_transient_skip_is_not_cached_for_good(copy, tmp_path, name, reason):
+    file = _first_files(copy)[name]
+    aside = tmp_path / "aside"
+    shutil.move(file, aside)
+    broken = build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED)
+    assert reason in broken.report.skipped
+    assert build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED).from_cache  # still cached
+    shutil.move(aside, file)  # restored: the key changes, the skip is gone
+    fixed = build_pairs(copy, cache_dir=tmp_path / "cache", **CACHED)
+    assert fixed.cache_path != broken.cache_path and not fixed.from_cache
+    assert fixed.report.skipped == {} and len(fixed) == _n_targets(copy)
+
+
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+CORRUPTIONS = {
+    "truncated": _truncate,
+    "empty": lambda path: path.write_bytes(b""),
+    "text": lambda path: path.write_text("not a zip"),
+    "no_report": lambda path: np.savez(path, source=np.zeros(3)),
+    "foreign_report": lambda path: np.savez(path, report=np.array('{"bogus": 1}')),
+}
+
+
+@pytest.mark.parametrize("corrupt", CORRUPTIONS)
+def test_corrupt_cache_warns_once_and_is_rebuilt(tiny, tmp_path, corrupt):
+    first = build_pairs(tiny, cache_dir=tmp_path, **CACHED)
+    CORRUPTIONS[corrupt](first.cache_path)
+    with pytest.warns(UserWarning) as caught:
+        again = build_pairs(tiny, cache_dir=tmp_path, **CACHED)
+    ours = [w for w in caught if "pair cache" in str(w.message)]
+    assert len(ours) == 1 and str(first.cache_path) in str(ours[0].message)
+    assert "\n" not in str(ours[0].message) and "rebuilding" in str(ours[0].message)
+    assert not again.from_cache and len(again) == len(first)
+    assert torch.equal(again[0]["source"], first[0]["source"])
+    assert build_pairs(tiny, cache_dir=tmp_path, **CACHED).from_cache  # rewritten, readable
+
+
+# ---- issue 11: targets, scene_gt_info, rotations --------------------------------------------
+
+def _edit_json(path, fn):
+    data = json.loads(path.read_text())
+    fn(data)
+    path.write_text(json.dumps(data))
+
+
+def test_duplicate_targets_count_once_and_are_reported(copy):
+    targets = copy / "test_targets_bop19.json"
+    n_unique = _n_targets(copy)
+    _edit_json(targets, lambda t: t.extend([dict(t[0]), {**t[1], "inst_count": 2}]))
+    pairs = build_pairs(copy, **SMALL)
+    assert len(pairs) == n_unique and pairs.report.skipped == {"duplicate_target": 2}
+    keys = [(s["scene_id"], s["im_id"], s["inst_id"]) for s in pairs]
+    assert len(set(keys)) == len(keys)
+    assert len(pairs) + sum(pairs.report.skipped.values()) == _n_targets(copy)  # raw entries
+    first, second = pairs.report.examples["duplicate_target"]
+    assert f"target {n_unique}: scene 1 image 0 obj 1 (inst_count 1) repeats target 0 " in first
+    assert "(inst_count 2) repeats target 1 (inst_count 1)" in second
+    assert "skipped duplicate_target: 2" in str(pairs.report)
+
+
+@pytest.mark.parametrize("inst_count", [-1, 0, 1.5, None])
+def test_bad_inst_count_is_reported(copy, inst_count):
+    def bad(t):
+        t[0]["inst_count"] = inst_count
+
+    _edit_json(copy / "test_targets_bop19.json", bad)
+    pairs = build_pairs(copy, **SMALL)
+    assert pairs.report.skipped == {"bad_target": 1}, str(pairs.report)
+    assert len(pairs) == _n_targets(copy) - 1
+    assert f"target 0: scene 1 image 0 obj 1: inst_count {inst_count!r}" in str(pairs.report)
+
+
+def test_missing_scene_gt_info_is_noted(copy):
+    (copy / "test/000001/scene_gt_info.json").unlink()
+    pairs = build_pairs(copy, **SMALL)
+    assert len(pairs) == _n_targets(copy) and all(np.isnan(s["visib_fract"]) for s in pairs)
+    assert pairs.report.notes == {"no_scene_gt_info": 1} and pairs.report.skipped == {}
+    assert "note no_scene_gt_info: 1" in str(pairs.report)
+    assert "000001/scene_gt_info.json missing" in str(pairs.report)
+
+
+def _set_first_rotation(root, fn):
+    tg, g, _ = _first_instance(root)
+
+    def edit(gt):
+        entry = gt[str(tg.im_id)][g.inst_id]
+        entry["cam_R_m2c"] = fn(np.array(entry["cam_R_m2c"])).tolist()
+
+    _edit_json(root / f"test/{tg.scene_id:06d}/scene_gt.json", edit)
+    return tg, g
+
+
+def test_near_rotation_projected_in_pairs(copy, test_pairs):
+    scale = 1.0115 ** (1 / 3)  # TUD-L: det(cam_R_m2c) up to 1.0115
+    tg, g = _set_first_rotation(copy, lambda R: R * scale)
+    pairs = build_pairs(copy, cache=False)
+    rep = pairs.report
+    assert rep.notes == {"rotation_projected_to_SO3": 1}
+    assert rep.max_rot_deviation == pytest.approx(np.sqrt(3) * (scale**2 - 1))
+    assert f"image {tg.im_id} instance {g.inst_id}" in rep.max_rot_deviation_at
+    assert "largest cam_R_m2c deviation ||R^T R - I||_F = 0.0133" in str(rep)
+    for a, b in zip(pairs, test_pairs):  # the projection is the stored rotation again
+        torch.testing.assert_close(a["H0"], b["H0"], atol=1e-6, rtol=0)
+        R = a["H0"][:3, :3].double()
+        torch.testing.assert_close(R.T @ R, torch.eye(3, dtype=torch.float64), atol=1e-6, rtol=0)
+    assert "largest" not in str(test_pairs.report)  # exact rotations: nothing to say
+
+
+def test_no_rotation_raises_in_pairs(copy):
+    tg, g = _set_first_rotation(copy, lambda R: np.zeros_like(R))
+    with pytest.raises(bop.BopFormatError,
+                       match=rf"scene_gt.json \(image {tg.im_id}, instance {g.inst_id}\): cam_R_m2c "
+                             "is no rotation"):
+        build_pairs(copy, **SMALL)

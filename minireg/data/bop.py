@@ -16,18 +16,24 @@ Layout (``root`` is e.g. ``.../tudl``)::
 camera (OpenCV axes: x right, y down, z forward). JSON keys are image ids written as strings.
 Everything returned here is in metres (poses, diameters) except depth images, which stay in mm.
 Every failure raises :class:`BopFormatError` naming the offending file.
+
+Released ``cam_R_m2c`` are not always orthonormal (TUD-L's have determinants up to 1.0115): a matrix
+with ``||R^T R - I||_F <= ROT_TOL`` and ``det R > 0`` is projected onto SO(3) (nearest rotation,
+by SVD); anything else (a zero matrix, a reflection, ``2 I``) is no rotation and raises.
 """
 
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 MM = 1e-3  # metres per millimetre
+ROT_TOL = 0.05  # ||R^T R - I||_F beyond which a cam_R_m2c is rejected as no rotation
+ROT_EXACT = 1e-9  # ... at or below which it is used as stored (exact annotations stay bit-identical)
 
 
 class BopFormatError(ValueError):
@@ -91,16 +97,21 @@ class GtInstance:
 
     obj_id: int
     inst_id: int
-    cam_T_m2c: np.ndarray  # (4, 4) float64, metres
+    cam_T_m2c: np.ndarray  # (4, 4) float64, metres; rotation block projected onto SO(3)
     visib_fract: float | None = None  # from scene_gt_info.json when present
+    rot_deviation: float = 0.0  # ||R^T R - I||_F of the stored cam_R_m2c, before the projection
 
 
 @dataclass(frozen=True)
 class Target:
+    """One BOP'19 target. An ``inst_count`` that is no positive integer is kept as 0 with the
+    reason in ``problem``, so that the pair builder can report the target instead of dropping it."""
+
     scene_id: int
     im_id: int
     obj_id: int
     inst_count: int
+    problem: str | None = None
 
 
 @dataclass
@@ -112,6 +123,7 @@ class Scene:
     gt: dict
     cameras: dict = field(default_factory=dict)
     camera_errors: dict = field(default_factory=dict)
+    has_info: bool = False  # scene_gt_info.json was read (else every visib_fract is None)
 
 
 def read_json(path):
@@ -146,14 +158,42 @@ def _floats(values, n, what, path):
     return arr
 
 
-def pose_from_bop(R_values, t_values_mm, path="<pose>"):
-    """BOP ``cam_R_m2c`` (9, row-major) and ``cam_t_m2c`` (3, mm) -> ``cam_T_m2c`` (4, 4) metres."""
+def rotation_from_bop(R_values, path="<pose>"):
+    """BOP ``cam_R_m2c`` (9, row-major) -> the nearest rotation ``(3, 3)`` and its deviation.
+
+    The deviation is ``||R^T R - I||_F`` of the stored matrix. Up to :data:`ROT_EXACT` the matrix
+    is returned as stored; up to :data:`ROT_TOL` (with ``det R > 0``) it is projected onto SO(3),
+    ``U diag(1, 1, det(U V^T)) V^T`` with ``R = U S V^T``; beyond, :class:`BopFormatError`.
+    """
+    R = _floats(R_values, 9, "cam_R_m2c", path).reshape(3, 3)
+    if not np.isfinite(R).all():
+        raise BopFormatError(f"{path}: cam_R_m2c has non-finite entries")
+    deviation = float(np.linalg.norm(R.T @ R - np.eye(3)))
+    det = float(np.linalg.det(R))
+    if not (deviation <= ROT_TOL and det > 0):
+        raise BopFormatError(f"{path}: cam_R_m2c is no rotation (||R^T R - I||_F = {deviation:.3g}, "
+                             f"det = {det:.3g}; accepted: <= {ROT_TOL} and det > 0)")
+    if deviation > ROT_EXACT:
+        U, _, Vt = np.linalg.svd(R)
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return R, deviation
+
+
+def _pose_from_bop(R_values, t_values_mm, path):
+    """:func:`pose_from_bop` and the rotation's deviation (see :func:`rotation_from_bop`)."""
     T = np.eye(4)
-    T[:3, :3] = _floats(R_values, 9, "cam_R_m2c", path).reshape(3, 3)
+    T[:3, :3], deviation = rotation_from_bop(R_values, path)
     T[:3, 3] = _floats(t_values_mm, 3, "cam_t_m2c", path) * MM
     if not np.isfinite(T).all():
         raise BopFormatError(f"{path}: pose has non-finite entries")
-    return T
+    return T, deviation
+
+
+def pose_from_bop(R_values, t_values_mm, path="<pose>"):
+    """BOP ``cam_R_m2c`` (9, row-major) and ``cam_t_m2c`` (3, mm) -> ``cam_T_m2c`` (4, 4) metres.
+
+    The rotation is validated and projected onto SO(3) by :func:`rotation_from_bop`."""
+    return _pose_from_bop(R_values, t_values_mm, path)[0]
 
 
 def pose_to_bop(cam_T_m2c):
@@ -162,16 +202,27 @@ def pose_to_bop(cam_T_m2c):
     return {"cam_R_m2c": T[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (T[:3, 3] / MM).tolist()}
 
 
+def _depth_scale(value, where):
+    """A ``depth_scale`` (mm per raw depth unit) -> float; raises unless finite and positive."""
+    try:
+        scale = float(value)
+    except (TypeError, ValueError):
+        scale = math.nan
+    if not (math.isfinite(scale) and scale > 0):
+        raise BopFormatError(f"{where}: depth_scale must be a finite positive number, got {value!r}")
+    return scale
+
+
 def read_camera_json(root):
     """``camera.json`` -> dict with ``K`` (3, 3), ``width``, ``height``, ``depth_scale``."""
     path = Path(root) / "camera.json"
     cam = read_json(path)
     try:
         K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]], float)
-        out = {"K": K, "width": int(cam["width"]), "height": int(cam["height"]),
-               "depth_scale": float(cam.get("depth_scale", 1.0))}
+        out = {"K": K, "width": int(cam["width"]), "height": int(cam["height"])}
     except (KeyError, TypeError, ValueError) as e:
         raise BopFormatError(f"{path}: missing or bad field {e}") from None
+    out["depth_scale"] = _depth_scale(cam.get("depth_scale", 1.0), path)
     if not np.isfinite(K).all():
         raise BopFormatError(f"{path}: non-finite intrinsics")
     return out
@@ -210,17 +261,26 @@ def load_model_mesh(path):
     return mesh
 
 
+def _target(d, where):
+    """One targets-file entry -> :class:`Target` (a bad ``inst_count`` is kept as its ``problem``)."""
+    try:
+        ids = int(d["scene_id"]), int(d["im_id"]), int(d["obj_id"])
+        n = d["inst_count"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise BopFormatError(f"{where}: malformed target {d!r} ({type(e).__name__}: {e})") from None
+    integral = isinstance(n, int) or (isinstance(n, float) and n.is_integer())
+    if isinstance(n, bool) or not integral or n < 1:
+        return Target(*ids, 0, problem=f"inst_count {n!r} is not a positive integer")
+    return Target(*ids, int(n))
+
+
 def read_targets(path):
-    """``test_targets_bop19.json`` -> list of :class:`Target`."""
+    """``test_targets_bop19.json`` -> list of :class:`Target`, in file order (duplicates kept)."""
     path = Path(path)
     data = read_json(path)
     if not isinstance(data, list):
         raise BopFormatError(f"{path}: expected a list of targets")
-    try:
-        return [Target(int(d["scene_id"]), int(d["im_id"]), int(d["obj_id"]), int(d["inst_count"]))
-                for d in data]
-    except (KeyError, TypeError, ValueError) as e:
-        raise BopFormatError(f"{path}: malformed target ({e})") from None
+    return [_target(d, f"{path} target {i}") for i, d in enumerate(data)]
 
 
 def list_scene_ids(paths, split):
@@ -231,21 +291,60 @@ def list_scene_ids(paths, split):
     return sorted(int(p.name) for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
 
 
-def _camera(entry, path, im_id):
-    """One ``scene_camera.json`` entry -> ``(K, depth_scale)``; raises ValueError if unusable."""
+def camera_from_bop(entry, path, im_id):
+    """One ``scene_camera.json`` entry -> ``(K (3, 3), depth_scale)``.
+
+    Raises :class:`BopFormatError` naming ``path`` and ``im_id`` if ``cam_K`` is missing,
+    non-finite, singular or has ``fx, fy <= 0``, or ``depth_scale`` is no finite positive number.
+    """
+    if not isinstance(entry, dict):
+        raise BopFormatError(f"{path}: image {im_id}: expected an object, got {type(entry).__name__}")
     K = _floats(entry.get("cam_K"), 9, f"cam_K of image {im_id}", path).reshape(3, 3)
-    depth_scale = float(entry.get("depth_scale", 1.0))
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and depth_scale > 0):
-        raise ValueError(f"{path}: image {im_id} has unusable intrinsics cam_K={K.reshape(-1).tolist()}"
-                         f", depth_scale={depth_scale}")
-    return K, depth_scale
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.linalg.cond(K) < 1e12):
+        raise BopFormatError(f"{path}: image {im_id} has unusable (non-finite, singular or "
+                             f"non-positive focal) intrinsics cam_K={K.reshape(-1).tolist()}")
+    return K, _depth_scale(entry.get("depth_scale", 1.0), f"{path}: image {im_id}")
+
+
+def _gt_instance(entry, inst_id, where):
+    """One ``scene_gt`` entry -> :class:`GtInstance` (no ``visib_fract`` yet); ``where`` names it."""
+    if not isinstance(entry, dict):
+        raise BopFormatError(f"{where}: expected an object, got {type(entry).__name__}")
+    missing = [k for k in ("obj_id", "cam_R_m2c", "cam_t_m2c") if k not in entry]
+    if missing:
+        raise BopFormatError(f"{where}: malformed entry (no {', '.join(missing)})")
+    try:
+        obj_id = int(entry["obj_id"])
+    except (TypeError, ValueError):
+        raise BopFormatError(f"{where}: malformed entry (obj_id {entry['obj_id']!r})") from None
+    T, deviation = _pose_from_bop(entry["cam_R_m2c"], entry["cam_t_m2c"], where)
+    return GtInstance(obj_id, inst_id, T, None, deviation)
+
+
+def _visib_fracts(infos, n, info_path, im_id):
+    """The ``visib_fract`` of one image's ``n`` instances from its ``scene_gt_info`` entries."""
+    if not isinstance(infos, list):
+        raise BopFormatError(f"{info_path}: image {im_id} is no list of entries: {infos!r}")
+    if len(infos) != n:
+        raise BopFormatError(f"{info_path}: image {im_id} has {len(infos)} entries, "
+                             f"scene_gt.json has {n}")
+    out = []
+    for inst_id, info in enumerate(infos):
+        try:
+            out.append(float(info["visib_fract"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise BopFormatError(f"{info_path} (image {im_id}, instance {inst_id}): malformed entry "
+                                 f"({type(e).__name__}: {e})") from None
+    return out
 
 
 def read_scene(paths, split, scene_id, need_info=False):
     """Read ``scene_gt.json``, ``scene_camera.json`` and (if present or needed) ``scene_gt_info.json``.
 
-    A missing or corrupt file raises :class:`BopFormatError`. Bad intrinsics of single images do not
-    raise: they are listed in ``Scene.camera_errors`` so the caller can count those images as skipped.
+    A missing or corrupt file, a malformed entry or a ``cam_R_m2c`` that is no rotation raises
+    :class:`BopFormatError` naming the file, image and instance. Bad intrinsics of single images do
+    not raise: they are listed in ``Scene.camera_errors`` so the caller can count those images as
+    skipped.
     """
     sdir = paths.scene_dir(split, scene_id)
     gt_path, cam_path, info_path = (sdir / n for n in
@@ -253,31 +352,25 @@ def read_scene(paths, split, scene_id, need_info=False):
     gt_raw = _image_dict(read_json(gt_path), gt_path)
     cam_raw = _image_dict(read_json(cam_path), cam_path)
     info_raw = {}
-    if need_info or info_path.exists():
+    has_info = need_info or info_path.exists()
+    if has_info:
         info_raw = _image_dict(read_json(info_path), info_path)
-    scene = Scene(scene_id, gt={})
+    scene = Scene(scene_id, gt={}, has_info=has_info)
     for im_id, entries in gt_raw.items():
-        infos = info_raw.get(im_id, [])
-        if info_raw and len(infos) != len(entries):
-            raise BopFormatError(f"{info_path}: image {im_id} has {len(infos)} entries, "
-                                 f"scene_gt.json has {len(entries)}")
-        insts = []
-        for inst_id, e in enumerate(entries):
-            where = f"{gt_path} (image {im_id}, instance {inst_id})"
-            try:
-                obj_id = int(e["obj_id"])
-                T = pose_from_bop(e["cam_R_m2c"], e["cam_t_m2c"], where)
-                vf = float(infos[inst_id]["visib_fract"]) if infos else None
-            except (KeyError, TypeError, ValueError) as err:
-                raise BopFormatError(f"{where}: malformed entry ({err})") from None
-            insts.append(GtInstance(obj_id, inst_id, T, vf))
+        if not isinstance(entries, list):
+            raise BopFormatError(f"{gt_path}: image {im_id} is no list of instances: {entries!r}")
+        insts = [_gt_instance(e, i, f"{gt_path} (image {im_id}, instance {i})")
+                 for i, e in enumerate(entries)]
+        if info_raw:
+            vfs = _visib_fracts(info_raw.get(im_id, []), len(insts), info_path, im_id)
+            insts = [replace(g, visib_fract=vf) for g, vf in zip(insts, vfs)]
         scene.gt[im_id] = insts
         if im_id not in cam_raw:
             scene.camera_errors[im_id] = f"{cam_path}: no entry for image {im_id}"
             continue
         try:
-            scene.cameras[im_id] = _camera(cam_raw[im_id], cam_path, im_id)
-        except (ValueError, AttributeError) as err:
+            scene.cameras[im_id] = camera_from_bop(cam_raw[im_id], cam_path, im_id)
+        except BopFormatError as err:
             scene.camera_errors[im_id] = str(err)
     return scene
 

@@ -10,12 +10,16 @@
 Splits follow the paper's pipeline: test = the BOP'19 targets; training (``targets=None``) = every
 annotated instance with ``visib_fract >= min_visib_fract`` and ``>= min_valid_px`` valid pixels.
 Nothing is dropped silently: :class:`PairReport` counts every skipped or filtered instance by reason.
-Results are cached in an ``.npz`` keyed by a hash of every parameter and the annotation files.
+Results are cached in an ``.npz`` keyed by a hash of every parameter and the size, mtime and mode of
+every input file (annotations, cameras, depth and mask PNGs, models): editing, deleting or restoring
+one rebuilds. A corrupt cache file is reported in one warning, deleted and rebuilt.
 """
 
 import hashlib
 import json
 import os
+import warnings
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,15 +32,22 @@ from ..frames import cam_T_m2c_to_H0
 from . import bop
 from .paths import data_dir
 
-CACHE_VERSION = 2  # 2: H0 after the frames fix (homogeneous 1 in the centroid offset)
+CACHE_VERSION = 3  # 2: H0 after the frames fix (homogeneous 1 in the centroid offset); 3: cam_R_m2c
+#                    projected onto SO(3), images, cameras and models in the fingerprint
 _N_EXAMPLES = 3
+# what a truncated, foreign or stale cache file raises on loading
+_CACHE_ERRORS = (OSError, EOFError, ValueError, KeyError, IndexError, TypeError, zipfile.BadZipFile)
 
 
 @dataclass
 class PairReport:
-    """Bookkeeping of :func:`build_pairs`. ``skipped``: data problems (reason -> count);
-    ``filtered``: instances excluded by a selection rule; ``examples``: a few ``where`` strings per
-    reason; ``n_resampled``: sources drawn with replacement; ``n_outlier_points``: points dropped."""
+    """Bookkeeping of :func:`build_pairs`. ``skipped``: data problems (reason -> count; a target
+    entry that is a duplicate or has a bad ``inst_count`` counts once); ``filtered``: instances
+    excluded by a selection rule; ``notes``: facts about kept data (reason -> count, e.g. a missing
+    ``scene_gt_info.json`` per scene, rotations projected onto SO(3)); ``examples``: a few ``where``
+    strings per reason; ``n_resampled``: sources drawn with replacement; ``n_outlier_points``: points
+    dropped; ``max_rot_deviation``: the largest ``||R^T R - I||_F`` of a stored ``cam_R_m2c`` among
+    the instances considered, at ``max_rot_deviation_at``."""
 
     n_kept: int = 0
     skipped: dict = field(default_factory=dict)
@@ -44,21 +55,40 @@ class PairReport:
     examples: dict = field(default_factory=dict)
     n_resampled: int = 0
     n_outlier_points: int = 0
+    notes: dict = field(default_factory=dict)
+    max_rot_deviation: float = 0.0
+    max_rot_deviation_at: str = ""
 
-    def count(self, reason, where, filtered=False):
-        table = self.filtered if filtered else self.skipped
-        table[reason] = table.get(reason, 0) + 1
+    def count(self, reason, where, filtered=False, n=1, table=None):
+        """Add ``n`` to ``reason`` in ``table`` (default: ``filtered`` or ``skipped``)."""
+        if table is None:
+            table = self.filtered if filtered else self.skipped
+        table[reason] = table.get(reason, 0) + n
         ex = self.examples.setdefault(reason, [])
         if len(ex) < _N_EXAMPLES:
             ex.append(str(where))
+
+    def note(self, reason, where):
+        self.count(reason, where, table=self.notes)
+
+    def rotation(self, deviation, where):
+        """Record one instance's rotation deviation (a note when it was projected onto SO(3))."""
+        if deviation > bop.ROT_EXACT:
+            self.note("rotation_projected_to_SO3", f"{where}: ||R^T R - I||_F = {deviation:.3g}")
+        if deviation > self.max_rot_deviation:
+            self.max_rot_deviation, self.max_rot_deviation_at = deviation, str(where)
 
     def __str__(self):
         head = (f"{self.n_kept} pairs kept; {self.n_resampled} sources drawn with replacement; "
                 f"{self.n_outlier_points} outlier points removed")
         lines = [head]
-        for title, table in (("skipped", self.skipped), ("filtered", self.filtered)):
+        for title, table in (("skipped", self.skipped), ("filtered", self.filtered),
+                             ("note", self.notes)):
             for reason, n in sorted(table.items()):
                 lines.append(f"  {title} {reason}: {n}  e.g. {self.examples[reason][0]}")
+        if self.max_rot_deviation > bop.ROT_EXACT:
+            lines.append(f"  largest cam_R_m2c deviation ||R^T R - I||_F = "
+                         f"{self.max_rot_deviation:.3g} at {self.max_rot_deviation_at}")
         return "\n".join(lines)
 
 
@@ -108,12 +138,34 @@ def _params(root, split, targets, **kw):
             "version": CACHE_VERSION}
 
 
+def _stat(path, name=None):
+    """``[name, size, mtime_ns, mode]`` of a file, or ``[name, "missing" | "unreadable"]``."""
+    name = str(path) if name is None else name
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        return [name, "missing" if isinstance(e, FileNotFoundError) else "unreadable"]
+    return [name, st.st_size, st.st_mtime_ns, st.st_mode]
+
+
+def _folder_stats(folder, suffix):
+    """``[folder, [_stat of each *suffix file, by name]]``, or ``_stat(folder)`` if unlistable."""
+    try:
+        names = sorted(e.name for e in os.scandir(folder) if e.name.endswith(suffix))
+    except OSError:
+        return _stat(folder)
+    return [str(folder), [_stat(Path(folder) / n, n) for n in names]]
+
+
 def _fingerprint(paths, split, scene_ids, targets):
-    files = [paths.models_dir / "models_info.json"]
-    files += [paths.root / targets] if targets else []
+    """What the cache key knows of the input files: stat only (cheap), no contents."""
+    out = [_stat(paths.models_dir / "models_info.json"), _folder_stats(paths.models_dir, ".ply")]
+    out += [_stat(paths.root / targets)] if targets else []
     for s in scene_ids:
-        files += [paths.scene_dir(split, s) / n for n in ("scene_gt.json", "scene_gt_info.json")]
-    return [[str(f), f.stat().st_size, f.stat().st_mtime_ns] for f in files if f.exists()]
+        sdir = paths.scene_dir(split, s)
+        out += [_stat(sdir / n) for n in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json")]
+        out += [_folder_stats(sdir / sub, ".png") for sub in ("depth", "mask_visib")]
+    return out
 
 
 def _cache_file(paths, params, fingerprint, cache_dir):
@@ -125,13 +177,32 @@ def _cache_file(paths, params, fingerprint, cache_dir):
     return Path(cache_dir) / f"pairs_{params['split']}_{key[:16]}.npz"
 
 
+def _targets_by_scene(path, scene_ids, report):
+    """The targets of ``path`` (in ``scene_ids`` if given) by scene id, each ``(scene, image,
+    object)`` once; a duplicate or a target with a bad ``inst_count`` is counted as skipped (once
+    per entry) instead."""
+    by_scene, seen = {}, {}
+    for i, tg in enumerate(bop.read_targets(path)):
+        key = (tg.scene_id, tg.im_id, tg.obj_id)
+        where = f"{path} target {i}: scene {key[0]} image {key[1]} obj {key[2]}"
+        if scene_ids and tg.scene_id not in scene_ids:
+            continue
+        if tg.problem:
+            report.count("bad_target", f"{where}: {tg.problem}")
+        elif key in seen:
+            report.count("duplicate_target", f"{where} (inst_count {tg.inst_count}) repeats target "
+                         f"{seen[key][0]} (inst_count {seen[key][1]}), which is used")
+        else:
+            seen[key] = (i, tg.inst_count)
+            by_scene.setdefault(tg.scene_id, []).append(tg)
+    return by_scene
+
+
 def _instances(paths, split, scene_ids, targets, obj_ids, report):
     """Yield ``(scene, im_id, [GtInstance])`` per image, applying the target list if given."""
     by_scene = None
     if targets:
-        by_scene = {}
-        for tg in bop.read_targets(paths.root / targets):
-            by_scene.setdefault(tg.scene_id, []).append(tg)
+        by_scene = _targets_by_scene(paths.root / targets, scene_ids, report)
         scene_ids = [s for s in scene_ids if s in by_scene] if scene_ids else sorted(by_scene)
     for s in scene_ids:
         scene = bop.read_scene(paths, split, s, need_info=not targets)
@@ -139,6 +210,9 @@ def _instances(paths, split, scene_ids, targets, obj_ids, report):
             for im_id in sorted(scene.gt):
                 yield scene, im_id, scene.gt[im_id]
             continue
+        if not scene.has_info:
+            report.note("no_scene_gt_info", f"{paths.scene_dir(split, s) / 'scene_gt_info.json'} "
+                        "missing: visib_fract is NaN, instances taken in scene_gt order")
         chosen = {}
         for tg in by_scene[s]:
             where = f"scene {s} image {tg.im_id} obj {tg.obj_id}"
@@ -147,8 +221,8 @@ def _instances(paths, split, scene_ids, targets, obj_ids, report):
                 continue
             cand = [g for g in scene.gt.get(tg.im_id, []) if g.obj_id == tg.obj_id]
             cand.sort(key=lambda g: -(g.visib_fract or 0.0))  # most visible first
-            for _ in range(tg.inst_count - len(cand)):
-                report.count("target_without_gt", where)
+            if tg.inst_count > len(cand):
+                report.count("target_without_gt", where, n=tg.inst_count - len(cand))
             chosen.setdefault(tg.im_id, []).extend(cand[:tg.inst_count])
         for im_id in sorted(chosen):
             yield scene, im_id, sorted(chosen[im_id], key=lambda g: g.inst_id)
@@ -273,6 +347,7 @@ def _build(paths, p, progress):
         for g in insts:
             where = (f"{p['split']} scene {scene.scene_id} image {im_id} instance {g.inst_id} "
                      f"(obj {g.obj_id})")
+            report.rotation(g.rot_deviation, where)
             if _usable(g, where, models, obj_ids, p, report):
                 todo.append((g, where))
         if todo:
@@ -321,6 +396,21 @@ def _to_samples(a):
     return samples
 
 
+def _load_cache(path):
+    """``(samples, report)`` of a cache file, or ``None`` after one warning (and deleting the file)
+    if it cannot be read back."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        report = PairReport(**json.loads(str(arrays.pop("report"))))
+        return _to_samples(arrays), report
+    except _CACHE_ERRORS as e:
+        warnings.warn(f"corrupt pair cache {path} ({type(e).__name__}: {e}); deleted, rebuilding",
+                      stacklevel=3)
+        path.unlink(missing_ok=True)
+        return None
+
+
 def build_pairs(root, split="test", targets="test_targets_bop19.json", n_source=512, n_model=1024,
                 seed=0, *, models_dir=None, obj_ids=None, scene_ids=None, min_points=32,
                 min_visib_fract=0.5, min_valid_px=100, outlier_factor=1.0, gt_crop=False,
@@ -337,7 +427,9 @@ def build_pairs(root, split="test", targets="test_targets_bop19.json", n_source=
         outlier_factor: drop points with ``|z - median z| > outlier_factor * diameter``.
         gt_crop: the reference code's crop to the ground-truth box inflated 2x. Off by default:
             it is a GROUND-TRUTH LEAK (it uses the annotated pose to clean the test input).
-        cache: read/write ``root/minireg_cache/pairs_{split}_{hash}.npz`` (or ``cache_dir``).
+        cache: read/write ``root/minireg_cache/pairs_{split}_{hash}.npz`` (or ``cache_dir``); the
+            hash covers the parameters and the size / mtime / mode of every input file. A cache
+            file that cannot be loaded is named in one warning, deleted and rebuilt.
     Returns:
         :class:`PairSet` with ``.samples`` (sample dicts, float32 tensors; plus ``inst_id``,
         ``n_points`` cleaned points before sampling, ``model_diameter`` metres, ``symmetric``)
@@ -354,11 +446,9 @@ def build_pairs(root, split="test", targets="test_targets_bop19.json", n_source=
         ids = p["scene_ids"] or (bop.list_scene_ids(paths, split) if paths.split_dir(split).is_dir()
                                  else [])
         path = _cache_file(paths, p, _fingerprint(paths, split, ids, targets), cache_dir)
-        if path.exists():
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-            report = PairReport(**json.loads(str(arrays.pop("report"))))
-            return PairSet(_to_samples(arrays), report, p, path, from_cache=True)
+        cached = _load_cache(path) if path.exists() else None
+        if cached is not None:
+            return PairSet(*cached, p, path, from_cache=True)
     rows, models, report = _build(paths, p, progress)
     arrays = _to_arrays(rows, models)
     if path is not None:
