@@ -1,10 +1,15 @@
 """The ``minireg`` command line: ``train``, ``eval`` and ``synth``.
 
 Only this module parses flags; everything it does is a library call a notebook can make too.
+Every flag is checked before any data is built or any network trained: a bad value ends in one
+``usage ... error: argument --flag: ...`` line (exit code 2), never in a traceback.
 """
 
 import argparse
+import functools
+import inspect
 import json
+import math
 import shlex
 import sys
 import time
@@ -13,22 +18,203 @@ from pathlib import Path
 TRAIN_SPLITS = {"tudl": "train_real", "lm": "train_pbr", "lmo": "train_pbr", "synth": "train"}
 
 
-def _samples(dataset, root, split, limit=None, seed=0):
-    """Pairs for ``dataset`` (``synth`` or a BOP dataset under ``root``) and a label saying which."""
+# ---- argparse value types: each raises ArgumentTypeError saying what is allowed ---------------
+
+def _number(text, convert, ok, allowed):
+    """``convert(text)`` if it parses and passes ``ok``; else an error saying ``allowed``."""
+    try:
+        value = convert(text)
+    except ValueError:
+        value = None
+    if value is None or not ok(value):
+        raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    """An integer >= 1 (counts: epochs, pairs, points, steps, batch sizes)."""
+    return _number(text, int, lambda v: v >= 1, "an integer >= 1")
+
+
+def non_negative_int(text):
+    """An integer >= 0 (seeds)."""
+    return _number(text, int, lambda v: v >= 0, "an integer >= 0")
+
+
+def positive_float(text):
+    """A finite number > 0 (rates, scales, minutes); rejects nan and inf."""
+    return _number(text, float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+
+
+def non_negative_float(text):
+    """A finite number >= 0 (per-component noise scales: 0 turns that component off)."""
+    return _number(text, float, lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
+
+
+def json_object(text):
+    """A JSON object (``dict``), e.g. ``'{"emb_dims": 64}'``."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object like '{{\"emb_dims\": 64}}', got {text!r} "
+            f"({e.msg} at character {e.pos})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object like '{{\"emb_dims\": 64}}', got a JSON "
+            f"{type(value).__name__}: {text!r}")
+    return value
+
+
+# ---- checks that need several flags or the file system, run before any heavy work -----------
+
+def _folder_problem(path):
+    """Why folder ``path`` can not be made or used (a part of it is a file); None if it can."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else f"{p} is a file, not a folder"
+    return None
+
+
+def _check_root(parser, flag, root):
+    """``root`` (the value of ``flag``) must be an existing folder."""
+    root = Path(root).expanduser()
+    if not root.is_dir():
+        state = "is a file" if root.exists() else "does not exist"
+        parser.error(f"argument {flag}: {root} {state}; expected a BOP dataset folder "
+                     "(download one with data_scripts/download_bop.py)")
+
+
+def _check_points(parser, args):
+    """``--n-source`` / ``--n-model`` may not exceed the points ``build_pairs`` stores per pair."""
+    from .data.pairs import build_pairs
+
+    stored = inspect.signature(build_pairs).parameters
+    for flag, key in (("--n-source", "n_source"), ("--n-model", "n_model")):
+        n, have = getattr(args, key), stored[key].default
+        if n is not None and n > have:
+            parser.error(f"argument {flag}: at most {have} (the points stored per pair), got {n}")
+
+
+def _check_net_kwargs(parser, model, net_kwargs):
+    """Build the network once (milliseconds) so that a wrong argument fails before the data."""
+    from .nets import SURROGATES, build_surrogate
+
+    try:
+        build_surrogate(model, **net_kwargs)
+    except (TypeError, ValueError, RuntimeError) as e:
+        known = ", ".join(inspect.signature(SURROGATES[model]).parameters)
+        parser.error(f"argument --net-kwargs: not valid for --model {model} ({e}); "
+                     f"its arguments: {known}")
+
+
+def _export_path(export):
+    """``--export`` as a path: a bare name goes into the shipped checkpoint folder."""
+    path = Path(export)
+    if path.suffix:
+        return path
+    from .inference import CHECKPOINT_DIR
+
+    return CHECKPOINT_DIR / f"{export}.pt"
+
+
+def _check_export(parser, export):
+    """``--export`` must name a ``.pt`` file whose folder can be made."""
+    path = _export_path(export)
+    if path.suffix != ".pt":
+        parser.error(f"argument --export: a checkpoint name without suffix or a .pt path, "
+                     f"got {export!r}")
+    problem = f"{path} is a folder" if path.is_dir() else _folder_problem(path.parent)
+    if problem:
+        parser.error(f"argument --export: {problem}")
+
+
+def _check_train(parser, args):
+    """``train`` flags that need each other or the file system."""
+    if args.data == "synth":
+        if args.split not in (None, "train", "test"):
+            parser.error(f"argument --split: minireg-synth has 'train' and 'test', "
+                         f"got {args.split!r}")
+    else:
+        _check_root(parser, "--data", args.data)
+    _check_points(parser, args)
+    if args.net_kwargs:
+        _check_net_kwargs(parser, args.model, args.net_kwargs)
+    problem = _folder_problem(Path(args.out))
+    if problem:
+        parser.error(f"argument --out: {problem}")
+    if args.export:
+        _check_export(parser, args.export)
+
+
+def _check_methods(parser, names, no_baselines):
+    """Every ``--methods`` name must be a Table 1 row this command can run."""
+    from .baselines import METHOD_NAMES
+    from .inference import SHIPPED
+
+    unknown = [n for n in names if n not in SHIPPED and n not in METHOD_NAMES]
+    if unknown:
+        valid = ", ".join(repr(n) for n in (*SHIPPED, *METHOD_NAMES))
+        parser.error(f"argument --methods: unknown {', '.join(map(repr, unknown))}; "
+                     f"choose from {valid}")
+    classical = [n for n in names if n in METHOD_NAMES]
+    if no_baselines and classical:
+        parser.error(f"argument --methods: classical baseline(s) {', '.join(map(repr, classical))} "
+                     "can not run with --no-baselines")
+
+
+def _check_eval(parser, args):
+    """``eval`` flags that need each other or the file system."""
+    if args.dataset == "synth":
+        if args.root is not None:
+            parser.error("argument --root: only for --dataset tudl/lm/lmo (minireg-synth is "
+                         "generated into the data directory)")
+    elif args.root is None:
+        parser.error(f"argument --root: --dataset {args.dataset} needs --root DIR (the BOP "
+                     f"dataset folder); download it with data_scripts/download_bop.py "
+                     f"--dataset {args.dataset}")
+    else:
+        _check_root(parser, "--root", args.root)
+    if args.methods:
+        _check_methods(parser, args.methods, args.no_baselines)
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir():
+            parser.error(f"argument --out: {out} is a folder; give a .json file path")
+        if not out.parent.is_dir():
+            state = "is a file" if out.parent.exists() else "does not exist"
+            parser.error(f"argument --out: folder {out.parent} {state}")
+
+
+# ---- commands ---------------------------------------------------------------------------------
+
+def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
+    """Pairs for ``dataset`` (``synth`` or a BOP dataset under ``root``, the value of ``flag``).
+
+    Exits with one line when the BOP files are unreadable, or when every pair was skipped (after
+    printing the :class:`~minireg.data.pairs.PairReport` that says why, to stderr).
+    """
     if dataset == "synth":
         from .data.synthetic import load_minireg_synth
 
         pairs = load_minireg_synth(split="test" if split == "test" else "train")
+        where = f"minireg-synth split {split}"
     else:
-        if root is None:
-            raise SystemExit(f"--dataset {dataset} needs --root DIR (the BOP dataset folder); "
-                             f"download it with data_scripts/download_bop.py --dataset {dataset}")
+        from .data.bop import BopFormatError
         from .data.pairs import build_pairs
 
         targets = "test_targets_bop19.json" if split == "test" else None
-        pairs = build_pairs(root, split=split, targets=targets, seed=seed)
+        try:
+            pairs = build_pairs(root, split=split, targets=targets, seed=seed)
+        except BopFormatError as e:
+            raise SystemExit(f"minireg: error: {flag} {root}: {e}") from None
+        where = f"{flag} {root} split {split}"
+    if not pairs.samples:
+        print(pairs.report, file=sys.stderr)
+        raise SystemExit(f"minireg: error: no usable pairs in {where}: every instance was "
+                         "skipped or filtered (report above)")
     samples = list(pairs.samples)
-    if limit:
+    if limit is not None:
         samples = samples[:limit]
     return samples, pairs
 
@@ -37,7 +223,7 @@ def cmd_train(args):
     from .diffusion import DiffusionConfig
     from .train import TrainConfig, train
 
-    net_kwargs = json.loads(args.net_kwargs) if args.net_kwargs else {}
+    net_kwargs = args.net_kwargs or {}
     diffusion = DiffusionConfig(schedule=args.schedule, T=args.T, gamma=args.gamma,
                                 gamma_trans=args.gamma_trans, gamma_rot=args.gamma_rot,
                                 inference_steps=args.inference_steps)
@@ -46,8 +232,8 @@ def cmd_train(args):
                          diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes)
     split = args.split or TRAIN_SPLITS.get(args.data if args.data == "synth" else args.dataset)
     samples, _ = _samples("synth" if args.data == "synth" else args.dataset,
-                              None if args.data == "synth" else args.data, split, args.limit,
-                              args.seed)
+                          None if args.data == "synth" else args.data, split, args.limit,
+                          args.seed, flag="--data")
     from .data.dataset import Augment, PairDataset
 
     dataset = PairDataset(samples, n_source=args.n_source, n_model=args.n_model,
@@ -65,11 +251,7 @@ def _export(args, net, config, log, samples, split):
 
     from .inference import save_checkpoint
 
-    path = Path(args.export)
-    if not path.suffix:
-        from .inference import CHECKPOINT_DIR
-
-        path = CHECKPOINT_DIR / f"{args.export}.pt"
+    path = _export_path(args.export)
     card = {
         "name": path.stem, "model": config.model, "mode": config.mode,
         "parameters": sum(p.numel() for p in net.parameters()),
@@ -89,8 +271,6 @@ def cmd_eval(args):
     from .evaluate import evaluate, table
     from .inference import shipped_methods
 
-    if args.batch_size < 1:
-        raise SystemExit(f"--batch-size must be >= 1, got {args.batch_size}")
     samples, _ = _samples(args.dataset, args.root, "test", args.limit)
     methods, missing = shipped_methods(args.methods)
     if missing:
@@ -177,43 +357,47 @@ def build_parser():
     t.add_argument("--dataset", choices=["tudl", "lm", "lmo"], default="tudl",
                    help="which BOP dataset --data points at (chooses the training split)")
     t.add_argument("--split", default=None, help="override the training split folder")
-    t.add_argument("--epochs", type=int, default=20)
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--epochs", type=positive_int, default=20)
+    t.add_argument("--batch-size", type=positive_int, default=32)
+    t.add_argument("--lr", type=positive_float, default=1e-3)
+    t.add_argument("--seed", type=non_negative_int, default=0)
     t.add_argument("--schedule", choices=["cosine", "linear"], default="cosine")
-    t.add_argument("--T", type=int, default=200)
-    t.add_argument("--gamma", type=float, default=0.1)
-    t.add_argument("--gamma-trans", type=float, default=None)
-    t.add_argument("--gamma-rot", type=float, default=None)
-    t.add_argument("--inference-steps", type=int, default=5)
-    t.add_argument("--net-kwargs", default=None, help="JSON dict of network constructor arguments")
-    t.add_argument("--max-minutes", type=float, default=None, help="wall-time budget")
-    t.add_argument("--limit", type=int, default=None, help="use only the first N pairs")
-    t.add_argument("--n-source", type=int, default=None,
+    t.add_argument("--T", type=positive_int, default=200)
+    t.add_argument("--gamma", type=positive_float, default=0.1)
+    t.add_argument("--gamma-trans", type=non_negative_float, default=None)
+    t.add_argument("--gamma-rot", type=non_negative_float, default=None)
+    t.add_argument("--inference-steps", type=positive_int, default=5)
+    t.add_argument("--net-kwargs", type=json_object, default=None,
+                   help="JSON object of network constructor arguments")
+    t.add_argument("--max-minutes", type=positive_float, default=None,
+                   help="wall-time budget (default: no limit)")
+    t.add_argument("--limit", type=positive_int, default=None, help="use only the first N pairs")
+    t.add_argument("--n-source", type=positive_int, default=None,
                    help="source points per training pair (a fresh random subset each epoch)")
-    t.add_argument("--n-model", type=int, default=None, help="model points per training pair")
+    t.add_argument("--n-model", type=positive_int, default=None,
+                   help="model points per training pair")
     t.add_argument("--no-augment", action="store_true")
     t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
     t.add_argument("--resume", action="store_true")
     t.add_argument("--export", default=None,
                    help="checkpoint name (into minireg/checkpoints) or path to write at the end")
-    t.set_defaults(func=cmd_train)
+    t.set_defaults(func=cmd_train, check=functools.partial(_check_train, t))
 
     e = sub.add_parser("eval", help="evaluate shipped checkpoints and baselines (Table 1 layout)")
     e.add_argument("--dataset", choices=["synth", "tudl", "lm", "lmo"], default="synth")
     e.add_argument("--root", default=None, help="BOP dataset folder for tudl/lm/lmo")
-    e.add_argument("--methods", nargs="*", default=None, help="row names to run (default: all)")
+    e.add_argument("--methods", nargs="+", default=None, help="row names to run (default: all)")
     e.add_argument("--no-baselines", action="store_true")
-    e.add_argument("--limit", type=int, default=None)
-    e.add_argument("--batch-size", type=int, default=1,
+    e.add_argument("--limit", type=positive_int, default=None,
+                   help="use only the first N pairs")
+    e.add_argument("--batch-size", type=positive_int, default=1,
                    help="pairs per call for the learned methods (time per pair = throughput)")
     e.add_argument("--per-object", action="store_true")
     e.add_argument("--out", default=None, help="save per-instance results as JSON")
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--update-cards", action="store_true",
                    help="write the shipped checkpoints' test metrics into their cards")
-    e.set_defaults(func=cmd_eval)
+    e.set_defaults(func=cmd_eval, check=functools.partial(_check_eval, e))
 
     s = sub.add_parser("synth", help="generate the minireg-synth benchmark into the data directory")
     s.add_argument("--split", nargs="+", default=["test"], choices=["train", "test"])
@@ -223,6 +407,8 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    if hasattr(args, "check"):  # flags that need each other or the file system
+        args.check(args)
     return args.func(args)
 
 

@@ -22,9 +22,22 @@ def test_train_flags_reach_the_config():
         ("rpmnet", "plain", 50, "linear", 0.05)
 
 
-def test_real_dataset_without_root_says_how_to_get_it():
-    with pytest.raises(SystemExit, match="download_bop.py --dataset tudl"):
-        main(["eval", "--dataset", "tudl", "--no-baselines"])
+def _rejected(argv, capsys):
+    """Run ``main(argv)``, which must stop in flag validation; return its stderr (with the
+    message of a ``SystemExit("...")``, which Python prints to stderr on exit)."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code not in (0, None), err
+    if isinstance(exc.value.code, str):
+        err += exc.value.code + "\n"
+    assert "Traceback" not in err
+    return err
+
+
+def test_real_dataset_without_root_says_how_to_get_it(capsys):
+    err = _rejected(["eval", "--dataset", "tudl", "--no-baselines"], capsys)
+    assert "argument --root:" in err and "download_bop.py --dataset tudl" in err
 
 
 @pytest.mark.skipif(not all((CHECKPOINT_DIR / f"{c}.pt").exists() for c in SHIPPED.values()),
@@ -44,5 +57,100 @@ def test_eval_batch_size_times_learned_methods_per_batch(capsys):
                  "--batch-size", "2"]) == 0
     out = capsys.readouterr().out
     assert "| DCP " in out and "DCP ran 2 pairs per call (throughput)" in out
-    with pytest.raises(SystemExit, match="--batch-size must be >= 1"):
-        main(["eval", "--no-baselines", "--batch-size", "0"])
+
+
+# ---- bad flags: one line naming the flag, exit code 2, before any data or training --------------
+
+BAD_FLAGS = [  # (argv, the flag, what the message must say)
+    (["train", "--limit", "0"], "--limit", "an integer >= 1"),
+    (["train", "--limit", "-5"], "--limit", "an integer >= 1"),
+    (["eval", "--limit", "0"], "--limit", "an integer >= 1"),
+    (["train", "--epochs", "0"], "--epochs", "an integer >= 1"),
+    (["train", "--epochs", "1.5"], "--epochs", "an integer >= 1"),
+    (["train", "--max-minutes", "0"], "--max-minutes", "a finite number > 0"),
+    (["train", "--max-minutes", "inf"], "--max-minutes", "a finite number > 0"),
+    (["train", "--inference-steps", "0"], "--inference-steps", "an integer >= 1"),
+    (["train", "--T", "0"], "--T", "an integer >= 1"),
+    (["train", "--net-kwargs", "{bad"], "--net-kwargs", "must be a JSON object"),
+    (["train", "--net-kwargs", "[1,2]"], "--net-kwargs", "got a JSON list"),
+    (["train", "--net-kwargs", '{"no_such_arg": 1}'], "--net-kwargs", "emb_dims"),
+    (["train", "--net-kwargs", '{"emb_dims": 7}'], "--net-kwargs", "divisible"),
+    (["train", "--batch-size", "-1"], "--batch-size", "an integer >= 1"),
+    (["eval", "--batch-size", "0"], "--batch-size", "an integer >= 1"),
+    (["train", "--gamma", "nan"], "--gamma", "a finite number > 0"),
+    (["train", "--gamma", "0"], "--gamma", "a finite number > 0"),
+    (["train", "--gamma-trans", "-0.1"], "--gamma-trans", "a finite number >= 0"),
+    (["train", "--gamma-rot", "nan"], "--gamma-rot", "a finite number >= 0"),
+    (["train", "--lr", "-0.001"], "--lr", "a finite number > 0"),
+    (["train", "--lr", "nan"], "--lr", "a finite number > 0"),
+    (["train", "--seed", "-1"], "--seed", "an integer >= 0"),
+    (["train", "--n-source", "0"], "--n-source", "an integer >= 1"),
+    (["train", "--n-model", "-3"], "--n-model", "an integer >= 1"),
+    (["train", "--n-source", "100000"], "--n-source", "at most 512"),
+    (["train", "--n-model", "100000"], "--n-model", "at most 1024"),
+    (["train", "--split", "train_real"], "--split", "'train' and 'test'"),
+    (["train", "--export", "dcp.json"], "--export", "a .pt path"),
+    (["eval", "--methods", "Bogus", "DCP"], "--methods", "unknown 'Bogus'; choose from 'DCP'"),
+    (["eval", "--methods"], "--methods", "expected at least one argument"),
+    (["eval", "--methods", "ICP", "--no-baselines"], "--methods", "can not run with --no-baselines"),
+]
+
+
+@pytest.mark.parametrize("argv, flag, allowed", BAD_FLAGS, ids=lambda v: " ".join(v)
+                         if isinstance(v, list) else None)
+def test_bad_flag_is_one_line_naming_it(argv, flag, allowed, capsys):
+    err = _rejected(argv, capsys)
+    assert f"argument {flag}: " in err and allowed in err
+    assert err.strip().splitlines()[-1].startswith(f"minireg {argv[0]}: error: argument {flag}")
+
+
+def test_missing_root_or_data_folder_is_named(tmp_path, capsys):
+    missing = str(tmp_path / "no_such_dataset")
+    err = _rejected(["eval", "--dataset", "tudl", "--root", missing], capsys)
+    assert f"argument --root: {missing} does not exist" in err
+    err = _rejected(["train", "--data", missing], capsys)
+    assert f"argument --data: {missing} does not exist" in err
+    err = _rejected(["eval", "--root", str(tmp_path)], capsys)  # synth takes no --root
+    assert "argument --root: only for --dataset tudl/lm/lmo" in err
+
+
+def test_out_in_a_missing_folder_is_caught_before_the_run(tmp_path, capsys):
+    out = tmp_path / "missing" / "results.json"
+    err = _rejected(["eval", "--out", str(out)], capsys)
+    assert f"argument --out: folder {out.parent} does not exist" in err
+    err = _rejected(["eval", "--out", str(tmp_path)], capsys)
+    assert "argument --out: " in err and "is a folder" in err
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    err = _rejected(["train", "--out", str(a_file / "run")], capsys)
+    assert f"argument --out: {a_file} is a file, not a folder" in err
+    err = _rejected(["train", "--export", str(a_file / "ckpt.pt")], capsys)
+    assert f"argument --export: {a_file} is a file, not a folder" in err
+
+
+def test_unreadable_bop_folder_is_one_line_naming_the_flag(tmp_path, capsys):
+    err = _rejected(["eval", "--dataset", "tudl", "--root", str(tmp_path), "--no-baselines"],
+                    capsys)
+    assert f"--root {tmp_path}: missing BOP file" in err and "models_info.json" in err
+
+
+def _no_pairs(monkeypatch):
+    """``build_pairs`` that finds nothing usable, as on a dataset whose every depth is missing."""
+    from minireg.data import pairs
+
+    def build_pairs(root, *args, n_source=512, n_model=1024, **kwargs):
+        report = pairs.PairReport()
+        report.count("missing_depth", "test scene 1 image 0 instance 0 (obj 1): missing image")
+        return pairs.PairSet([], report, {})
+
+    monkeypatch.setattr(pairs, "build_pairs", build_pairs)
+
+
+def test_every_pair_skipped_prints_the_report_and_exits(tmp_path, monkeypatch, capsys):
+    _no_pairs(monkeypatch)
+    err = _rejected(["eval", "--dataset", "tudl", "--root", str(tmp_path), "--no-baselines"],
+                    capsys)
+    assert "skipped missing_depth: 1" in err  # str(PairReport): what was skipped and why
+    assert f"no usable pairs in --root {tmp_path} split test" in err
+    err = _rejected(["train", "--data", str(tmp_path), "--epochs", "1"], capsys)
+    assert f"no usable pairs in --data {tmp_path} split train_real" in err
