@@ -14,7 +14,9 @@ import csv
 import io
 import json
 import math
+import os
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -40,7 +42,38 @@ def _scalar(x):
 
 
 def _json_value(x):
-    return None if isinstance(x, float) and not math.isfinite(x) else x
+    """``x`` with every non-finite float, at any depth of dicts and lists, replaced by None."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_value(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_value(v) for v in x]
+    return x
+
+
+def _check_doc(doc, path):
+    """Raise a ``ValueError`` naming ``path`` unless ``doc`` is a complete EvalResult document."""
+    if not isinstance(doc, dict) or doc.get("format") != _FORMAT:
+        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ValueError(f"{path}: not a minireg EvalResult file (format {found!r}, "
+                         f"expected {_FORMAT!r})")
+    kinds = {"instances": list, "errors": dict, "poses": dict}
+    missing = [k for k in kinds if k not in doc]
+    if missing:
+        raise ValueError(f"{path}: minireg EvalResult file without key(s) {missing}")
+    wrong = [f"'{k}' must be a JSON {kind.__name__}, got {type(doc[k]).__name__}"
+             for k, kind in kinds.items() if not isinstance(doc[k], kind)]
+    if wrong:
+        raise ValueError(f"{path}: " + "; ".join(wrong))
+    n = len(doc["instances"])
+    for method, fields in doc["errors"].items():
+        wrong = (type(fields).__name__ if not isinstance(fields, dict) else
+                 {k: len(v) if isinstance(v, list) else type(v).__name__
+                  for k, v in fields.items() if not isinstance(v, list) or len(v) != n})
+        if wrong:
+            raise ValueError(f"{path}: errors of method {method!r} must be lists of {n} values "
+                             f"(one per instance), got {wrong}")
 
 
 @dataclass
@@ -52,10 +85,12 @@ class EvalResult:
         errors: ``{method: {field: [value per instance]}}`` with the fields of ``ERROR_FIELDS``:
             ``re_deg``, ``te_cm`` (H0), ``te2_cm2`` (H0, squared), ``te_cam_cm`` (cam_T_m2c),
             ``te_cam2_cm2`` (its square: the reference code's TE), ``add_cm`` (ADD or ADD-S), ``add_pass`` (ADD(-S) < 0.1 d) and ``time_ms``; ``None``
-            where an error is undefined (no diameter, a non-finite prediction).
+            where an error is undefined (no diameter; a prediction non-finite or not a rotation).
         poses: ``{method: [H_hat as 16 row-major floats per instance]}``.
         name: dataset name (optional), used as the column block title by :func:`table`.
         batch_sizes: ``{method: pairs per call}`` (1 = per-pair latency; more = throughput).
+        invalid: ``{method: number of predictions that were non-finite or not a rotation}``;
+            their errors are ``None`` (misses). Empty for files written before it existed.
     """
 
     instances: list
@@ -63,6 +98,7 @@ class EvalResult:
     poses: dict = field(default_factory=dict)
     name: str | None = None
     batch_sizes: dict = field(default_factory=dict)
+    invalid: dict = field(default_factory=dict)
 
     @property
     def methods(self):
@@ -130,27 +166,48 @@ class EvalResult:
         return {o: self.summary(method, obj_id=o, **kwargs) for o in self.object_ids()}
 
     def to_json(self, path):
-        """Write compact JSON to ``path`` (NaN and inf become ``null``; poses to 1e-9)."""
-        errors = {m: {k: [_json_value(v) for v in vals] for k, vals in fields.items()}
-                  for m, fields in self.errors.items()}
-        poses = {m: [[_json_value(round(v, 9)) for v in H] for H in Hs]  # 1e-9: below float32
+        """Write compact JSON to ``path`` (NaN and inf anywhere become ``null``; poses to 1e-9).
+
+        Written to a temporary file in the same folder, then moved over ``path``: a failed write
+        leaves any previous file in place.
+        """
+        poses = {m: [[round(v, 9) for v in H] for H in Hs]  # 1e-9: below float32
                  for m, Hs in self.poses.items()}
         doc = {"format": _FORMAT, "name": self.name, "instances": self.instances,
-               "errors": errors, "poses": poses, "batch_sizes": self.batch_sizes}
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(doc, f, allow_nan=False, separators=(",", ":"))
+               "errors": self.errors, "poses": poses, "batch_sizes": self.batch_sizes,
+               "invalid": self.invalid}
+        try:
+            text = json.dumps(_json_value(doc), allow_nan=False, separators=(",", ":"))
+        except TypeError as err:
+            raise TypeError(f"EvalResult.to_json({path}): {err}") from err
+        tmp = f"{path}.{os.getpid()}.tmp"
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
 
     @classmethod
     def from_json(cls, path):
-        """Read a file written by :meth:`to_json`."""
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-        if doc.get("format") != _FORMAT:
-            raise ValueError(f"{path}: not a minireg EvalResult file (format {doc.get('format')!r})")
+        """Read a file written by :meth:`to_json`.
+
+        Raises:
+            ValueError: naming ``path`` if it is not JSON (e.g. truncated), not an EvalResult
+                file, or lacks a key.
+        """
+        try:
+            with open(path, encoding="utf-8") as f:
+                doc = json.load(f)
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{path}: not JSON (truncated or another format?): {err}") from err
+        _check_doc(doc, path)
         return cls(instances=doc["instances"], errors=doc["errors"],
                    poses={m: [[math.nan if v is None else v for v in H] for H in Hs]
                           for m, Hs in doc["poses"].items()},
-                   name=doc.get("name"), batch_sizes=doc.get("batch_sizes", {}))
+                   name=doc.get("name"), batch_sizes=doc.get("batch_sizes", {}),
+                   invalid=doc.get("invalid", {}))
 
 
 def _sync(device):
@@ -200,7 +257,9 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, 
             by the pairs in it (throughput, not latency). Other methods run one pair per call.
             The batch size each method ran with is stored in ``EvalResult.batch_sizes``.
     Returns:
-        :class:`EvalResult`.
+        :class:`EvalResult`. A prediction that is non-finite or not a rotation gets ``None``
+        errors (a miss); ``EvalResult.invalid`` counts them per method, and a warning names each
+        method with any.
     """
     if not isinstance(samples, Sequence):
         samples = list(samples)
@@ -212,7 +271,7 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, 
     if batch_size < 1:
         raise ValueError(f"evaluate: batch_size must be >= 1, got {batch_size}")
     for mname, method in methods.items():
-        rows, poses = {k: [] for k in ERROR_FIELDS}, []
+        rows, poses, invalid = {k: [] for k in ERROR_FIELDS}, [], 0
         dev = device or samples[0]["source"].device
         b = batch_size if getattr(method, "batched", False) else 1
         result.batch_sizes[mname] = b
@@ -232,14 +291,20 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, 
                     outs, ms = _run_batch(method, chunk, dev)
                 bar.update(len(chunk))
                 for i, (sample, H) in enumerate(zip(chunk, outs, strict=True), start):
-                    _record(rows, poses, mname, i, sample, H, ms)
+                    if not _record(rows, poses, mname, i, sample, H, ms):
+                        invalid += 1
             bar.close()
         result.errors[mname], result.poses[mname] = rows, poses
+        result.invalid[mname] = invalid
+        if invalid:
+            warnings.warn(f"evaluate: method {mname!r} returned {invalid} of {len(samples)} "
+                          "predictions non-finite or not a rotation; counted as misses",
+                          stacklevel=2)
     return result
 
 
 def _record(rows, poses, mname, i, sample, H, ms):
-    """Check one prediction and append its errors, time and pose."""
+    """Check one prediction and append its errors, time and pose; returns whether it is valid."""
     if not isinstance(H, torch.Tensor) or tuple(H.shape) != (4, 4):
         shape = tuple(H.shape) if hasattr(H, "shape") else type(H).__name__
         raise ValueError(f"evaluate: method {mname!r} returned {shape} for sample {i}"
@@ -251,6 +316,7 @@ def _record(rows, poses, mname, i, sample, H, ms):
         rows[k].append(None if v is None else _json_value(_scalar(v)))
     rows["time_ms"].append(ms)
     poses.append(H.reshape(-1).tolist())
+    return bool(err.valid)
 
 
 def _columns(te_field, show_add, show_time):

@@ -8,7 +8,8 @@ Conventions (stated once, tested in ``tests/test_lie.py``):
   minireg).
 * Rotations are ``(..., 3, 3)`` matrices, transforms are ``(..., 4, 4)`` homogeneous matrices
   ``[[R, t], [0, 1]]`` acting on column vectors: ``y = R x + t``.
-* Any leading batch shape; float32 and float64; dtype and device follow the input.
+* Any leading batch shape; float32 and float64; dtype and device follow the input. float16 and
+  bfloat16 inputs are computed in float32 and cast back (small-angle thresholds underflow there).
 
 Every map has a closed form with small-angle (and, for Log, near-pi) branches chosen so that values
 *and gradients* are finite everywhere: ``theta = 0`` exactly, ``theta = pi`` exactly and everything
@@ -26,6 +27,8 @@ import torch
 # Below these angles the closed forms lose digits to cancellation; Taylor series take over.
 _SMALL = 0.3  # radians, for the (theta - sin)/theta^3 and Log's V^-1 coefficients
 _TINY = 1e-4  # radians, for sin(theta)/theta-type coefficients
+# Half precision: _TINY**2 underflows to 0 in float16, so the maps with thresholds run in float32.
+_HALF = (torch.float16, torch.bfloat16)
 
 
 _CONSTANTS = {}
@@ -143,12 +146,17 @@ def so3_exp(phi):
         ``(..., 3, 3)`` rotation matrices.
     """
     _check_trailing(phi, "phi", (3,), "so3_exp")
+    if phi.dtype in _HALF:
+        return so3_exp(phi.float()).to(phi.dtype)
     R, _, _ = _exp_rows(*_soa(phi, 3))
     return torch.stack(R, -1).reshape(*phi.shape[:-1], 3, 3)
 
 
 def rotmat_to_quat(R):
     """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method). ``(..., 3, 3) -> (..., 4)``."""
+    _check_trailing(R, "R", (3, 3), "rotmat_to_quat")
+    if R.dtype in _HALF:
+        return rotmat_to_quat(R.float()).to(R.dtype)
     r = R.reshape(*R.shape[:-2], 9)
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = r.unbind(-1)
     tr = m00 + m11 + m22
@@ -212,12 +220,18 @@ def so3_log(R):
     series ``(2 / w)(1 - s^2 / (3 w^2))``. At exactly pi the sign of the axis is arbitrary (both are
     valid logarithms).
 
+    ``R`` must be a rotation; nothing here checks it (this is a hot path): other matrices give
+    meaningless results without an error, e.g. the reflection ``diag(1, 1, -1)`` gives 0. Check
+    inputs from users and files with :func:`is_rotation` or :func:`check_so3`.
+
     Args:
         R: ``(..., 3, 3)`` rotation matrices.
     Returns:
         ``(..., 3)`` axis-angle in radians.
     """
     _check_trailing(R, "R", (3, 3), "so3_log")
+    if R.dtype in _HALF:
+        return so3_log(R.float()).to(R.dtype)
     x, y, z, _, _ = _log_rows(*_soa(R, 9))
     return torch.stack([x, y, z], -1).reshape(*R.shape[:-2], 3)
 
@@ -243,6 +257,8 @@ def se3_exp(xi):
         ``(..., 4, 4)`` transforms.
     """
     _check_trailing(xi, "xi", (6,), "se3_exp")
+    if xi.dtype in _HALF:
+        return se3_exp(xi.float()).to(xi.dtype)
     rx, ry, rz, x, y, z = _soa(xi, 6)
     R, B, C = _exp_rows(x, y, z)
     c1 = _cross(x, y, z, rx, ry, rz)  # phi x rho
@@ -266,6 +282,8 @@ def se3_log(H):
         ``(..., 6)`` twists ``(rho, phi)``.
     """
     _check_trailing(H, "H", (4, 4), "se3_log")
+    if H.dtype in _HALF:
+        return se3_log(H.float()).to(H.dtype)
     m00, m01, m02, tx, m10, m11, m12, ty, m20, m21, m22, tz = _soa(H[..., :3, :], 12)
     x, y, z, factor, w = _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22)
     theta2 = x * x + y * y + z * z
@@ -365,14 +383,33 @@ def check_se3(H, name="H", atol=1e-4):
     return H
 
 
+def _rotation_defects(R):
+    """``max |R^T R - I|`` and ``det R``, ``(...)`` each; in float32 at least (no half det)."""
+    R = R.to(torch.promote_types(R.dtype, torch.float32))
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    return (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2)), torch.linalg.det(R)
+
+
+def is_rotation(R, atol=1e-4):
+    """Which of ``R`` are rotations: finite, ``|R^T R - I| <= atol`` entry-wise and ``det R > 0``.
+
+    Args:
+        R: ``(..., 3, 3)`` matrices.
+        atol: orthonormality tolerance (the default passes float32 rotations rounded from float64).
+    Returns:
+        ``(...)`` bool tensor; False for non-finite matrices, scalings (``2 I``) and reflections.
+    """
+    _check_trailing(R, "R", (3, 3), "is_rotation")
+    err, det = _rotation_defects(R)
+    return (err <= atol) & (det > 0)  # NaN compares False
+
+
 def check_so3(R, name="R", atol=1e-4):
     """Validate rotation matrices: shape ``(..., 3, 3)``, finite, orthonormal, ``det = +1``."""
     _check_trailing(R, name, (3, 3), "check_so3")
     if not torch.isfinite(R).all():
         raise ValueError(f"'{name}' has non-finite entries")
-    eye = torch.eye(3, dtype=R.dtype, device=R.device)
-    err = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2))
-    det = torch.linalg.det(R)
+    err, det = _rotation_defects(R)
     bad = (err > atol) | ((det - 1).abs() > atol)
     if bad.any():
         i = bad.reshape(-1).nonzero()[0].item()

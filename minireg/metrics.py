@@ -11,6 +11,9 @@ Paper: Eq. 14 (the evaluation metrics, in the experiments section).
 * "mAP at a threshold" (as the paper uses the word): the fraction of test instances whose error is
   strictly below the threshold (the reference's ``np.histogram`` bins are half-open ``[0, 5)``).
   Non-finite errors (a failed method) count as misses.
+* A prediction that is non-finite or whose rotation block is not a rotation
+  (:func:`minireg.lie.is_rotation`: a scaling, a reflection) has undefined errors: NaN, a miss.
+  Only predictions are checked; ground truth is taken to be a rotation (the data readers ensure it).
 * ADD / ADD-S (Hinterstoisser et al. 2012; BOP): mean distance between the model points under the
   two poses, matched by index (ADD) or to the closest point (ADD-S, for symmetric objects). A pose
   is accepted when ADD(-S) < 0.1 d, ``d`` the model diameter.
@@ -23,12 +26,13 @@ source), so its TE is this camera-frame error, squared, in cm^2 (``te_cam2_cm2``
 """
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import torch
 
 from .frames import H0_to_cam_T_m2c
-from .lie import transform_points
+from .lie import is_rotation, transform_points
 
 
 def _as_tensor(x, name):
@@ -38,6 +42,38 @@ def _as_tensor(x, name):
         return torch.as_tensor(x)
     except (TypeError, ValueError, RuntimeError) as err:
         raise TypeError(f"argument '{name}' must be a tensor or array, got {type(x).__name__}") from err
+
+
+def _float64(x, name):
+    """``x`` as a float64 tensor; lists are read as float64 directly (not through float32)."""
+    if isinstance(x, torch.Tensor):
+        return x.double()
+    try:
+        return torch.as_tensor(x, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"argument '{name}' must be a tensor, array or list of numbers, "
+                        f"got {type(x).__name__}") from err
+
+
+def _thresholds(thresholds):
+    """Thresholds as floats: one real number (Python, NumPy, 0-d array / tensor) or a sequence."""
+    single = (not isinstance(thresholds, Iterable) or isinstance(thresholds, (str, bytes))
+              or getattr(thresholds, "ndim", None) == 0)
+    return [_threshold(x) for x in ([thresholds] if single else thresholds)]
+
+
+def _threshold(x):
+    """One threshold as a float; NaN, bools, complex and non-numbers raise."""
+    try:
+        kind = torch.as_tensor(x)  # only for the dtype and dimension: float(x) keeps every digit
+    except (TypeError, ValueError, RuntimeError):
+        kind = None
+    if kind is None or kind.dim() != 0 or kind.dtype == torch.bool or kind.dtype.is_complex:
+        raise TypeError(f"map_at: each of 'thresholds' must be a real number, got {x!r}")
+    value = float(x)
+    if math.isnan(value):
+        raise ValueError("map_at: a threshold is NaN")
+    return value
 
 
 def _rotation_block(R, name):
@@ -53,13 +89,16 @@ def rotation_error_deg(R_hat, R):
 
     Computed in float64 with the cosine clamped to ``[-1, 1]``; float32 rotations give errors
     accurate to about 0.01 deg near zero (``arccos`` is ill-conditioned there), ample for 5 deg.
+    A prediction that is not a rotation (:func:`minireg.lie.is_rotation` at its default
+    tolerance; non-finite, ``2 I``, a reflection) has no rotation error: NaN.
 
     Args:
         R_hat: ``(..., 3, 3)`` predicted rotations (or ``(..., 4, 4)`` transforms: the
             rotation block is used).
-        R: ``(..., 3, 3)`` ground truth (or ``(..., 4, 4)``); leading shapes broadcast.
+        R: ``(..., 3, 3)`` ground-truth rotations (or ``(..., 4, 4)``); leading shapes broadcast.
     Returns:
-        ``(...)`` errors in degrees, in ``[0, 180]``, dtype of the (promoted) inputs.
+        ``(...)`` errors in degrees, in ``[0, 180]`` (NaN where ``R_hat`` is not a rotation),
+        dtype of the (promoted) inputs.
     """
     R_hat, R = _rotation_block(R_hat, "R_hat"), _rotation_block(R, "R")
     dtype = torch.promote_types(R_hat.dtype, R.dtype)
@@ -68,7 +107,8 @@ def rotation_error_deg(R_hat, R):
     # tr(A^T B) = sum_ij A_ij B_ij: no matmul needed.
     trace = (R_hat.double() * R.to(R_hat.device).double()).sum(dim=(-1, -2))
     cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0)
-    return torch.rad2deg(torch.arccos(cos)).to(dtype)
+    deg = torch.where(is_rotation(R_hat), torch.rad2deg(torch.arccos(cos)), math.nan)
+    return deg.to(dtype)
 
 
 def translation_error_cm(t_hat, t, squared=False):
@@ -96,21 +136,17 @@ def map_at(errors, thresholds):
     Args:
         errors: ``(..., K)`` per-instance errors (tensor, array or list); the fraction is taken
             over the last axis. NaN / inf count as misses.
-        thresholds: a number or a sequence of numbers, in the units of ``errors``.
+        thresholds: a real number (Python, NumPy or a 0-d array / tensor) or a sequence of them,
+            in the units of ``errors``. The comparison is in float64.
     Returns:
         ``dict`` threshold (float) -> fraction. For 1-D ``errors`` the fractions are Python
         floats; with leading dimensions they are ``(...)`` float64 tensors. ``K = 0`` gives NaN.
     """
-    errors = _as_tensor(errors, "errors").double()
+    errors = _float64(errors, "errors")
     if errors.dim() == 0:
         raise ValueError("argument 'errors' must have at least one dimension (instances)")
-    if isinstance(thresholds, (int, float)):
-        thresholds = [thresholds]
     out = {}
-    for thr in thresholds:
-        thr = float(thr)
-        if math.isnan(thr):
-            raise ValueError("map_at: a threshold is NaN")
+    for thr in _thresholds(thresholds):
         if errors.shape[-1] == 0:
             frac = torch.full(errors.shape[:-1], float("nan"), dtype=torch.float64)
         else:
@@ -132,7 +168,7 @@ def paired_bootstrap(errors_a, errors_b, threshold, samples=2000, level=0.95, se
         dict with ``diff`` (fraction of ``b`` minus fraction of ``a``), ``low`` and ``high`` (the
         interval), ``only_a`` and ``only_b`` (instances below the threshold for one method only).
     """
-    a, b = _as_tensor(errors_a, "errors_a").double(), _as_tensor(errors_b, "errors_b").double()
+    a, b = _float64(errors_a, "errors_a"), _float64(errors_b, "errors_b")
     if a.dim() != 1 or a.shape != b.shape or a.numel() == 0:
         raise ValueError(f"paired_bootstrap: need two non-empty (K,) error vectors of one length, "
                          f"got {tuple(a.shape)} and {tuple(b.shape)}")
@@ -155,7 +191,7 @@ def map_per_object(errors, obj_ids, thresholds):
     Returns:
         ``dict`` obj_id -> {threshold: fraction}, object ids in increasing order.
     """
-    errors = _as_tensor(errors, "errors").double().reshape(-1)
+    errors = _float64(errors, "errors").reshape(-1)
     ids = [int(i) for i in _as_tensor(obj_ids, "obj_ids").reshape(-1).tolist()]
     if len(ids) != errors.numel():
         raise ValueError(f"map_per_object: {errors.numel()} errors but {len(ids)} obj_ids")
@@ -181,9 +217,14 @@ def add_error(H_hat, H, model_points, symmetric=False):
         symmetric: False -> ADD, True -> ADD-S.
     Returns:
         ``(...)`` mean distances, metres. Compare with ``0.1 * diameter``.
+    Raises:
+        ValueError: naming ``model_points`` if it holds no points (``M = 0``), for ADD and ADD-S.
     """
     H_hat, H = _as_tensor(H_hat, "H_hat"), _as_tensor(H, "H")
     model_points = _as_tensor(model_points, "model_points").to(H_hat)
+    if model_points.dim() >= 2 and model_points.shape[-2] == 0:
+        raise ValueError(f"add_error: argument 'model_points' has no points (shape "
+                         f"{tuple(model_points.shape)}); ADD(-S) is undefined")
     X_hat = transform_points(H_hat, model_points)  # (..., M, 3)
     X = transform_points(H.to(H_hat), model_points)
     if not symmetric:
@@ -205,6 +246,8 @@ class PoseErrors:
         te_cam2_cm2: its square, cm^2: exactly the reference code's TE (it scores ``H0^-1``).
         add_cm: ADD (or ADD-S if the sample is symmetric), cm; None without model points.
         add_pass: ``add < 0.1 * diameter``; None without ``model_diameter``.
+        valid: ``H_hat`` is finite and its rotation block a rotation; where False every error
+            above is NaN (and ``add_pass`` False): undefined, a miss.
     """
 
     re_deg: torch.Tensor
@@ -214,6 +257,7 @@ class PoseErrors:
     te_cam2_cm2: torch.Tensor
     add_cm: torch.Tensor | None = None
     add_pass: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
 
 
 def pose_errors(H_hat, sample, add_fraction=0.1):
@@ -226,12 +270,14 @@ def pose_errors(H_hat, sample, add_fraction=0.1):
             ``model_diameter`` (metres) for the pass test, and ``symmetric`` (bool, default False).
         add_fraction: ADD(-S) acceptance threshold as a fraction of the diameter (BOP: 0.1).
     Returns:
-        :class:`PoseErrors`.
+        :class:`PoseErrors`; every error is NaN where ``H_hat`` is non-finite or not a rotation.
     """
     for key in ("H0", "source_centroid"):
         if key not in sample:
             raise KeyError(f"pose_errors: sample has no '{key}' (keys: {sorted(sample)})")
     H_hat = _as_tensor(H_hat, "H_hat").double()
+    valid = is_rotation(_rotation_block(H_hat, "H_hat")) & torch.isfinite(H_hat).flatten(-2).all(-1)
+    H_hat = torch.where(valid[..., None, None], H_hat, math.nan)  # undefined errors: NaN
     H0 = _as_tensor(sample["H0"], "sample['H0']").double().to(H_hat.device)
     c = _as_tensor(sample["source_centroid"], "sample['source_centroid']").double().to(H0.device)
     T_hat = H0_to_cam_T_m2c(H_hat, c)
@@ -255,5 +301,6 @@ def pose_errors(H_hat, sample, add_fraction=0.1):
         te_cam2_cm2=translation_error_cm(T_hat[..., :3, 3], T[..., :3, 3], squared=True),
         add_cm=add_cm,
         add_pass=add_pass,
+        valid=valid,
     )
 

@@ -20,9 +20,38 @@ attribute                  paper                                reference code
 """
 
 import math
+import operator
 from dataclasses import dataclass
 
 import torch
+
+COEFFICIENTS = ("betas", "alphas", "alphas_cumprod", "alphas_cumprod_prev", "posterior_mean_coef1",
+                "posterior_mean_coef2", "posterior_variance", "sqrt_alphas_cumprod",
+                "sqrt_one_minus_alphas_cumprod")
+
+
+def _integer(x, name, fn):
+    """``x`` as an int: a Python or NumPy integer or an integer 0-d tensor; bools and floats raise
+    (``int(2.5)`` would silently truncate)."""
+    is_bool = isinstance(x, bool) or (isinstance(x, torch.Tensor) and x.dtype == torch.bool)
+    try:
+        if not is_bool and getattr(x, "ndim", 0) == 0:
+            return operator.index(x)
+    except TypeError:
+        pass  # raised below, with the argument's name
+    raise TypeError(f"{fn}: argument '{name}' must be an integer, got {type(x).__name__} {x!r}")
+
+
+def _time_indices(t, fn):
+    """``t`` (an int, integer array or tensor) as a CPU int64 tensor; floats and bools raise."""
+    try:
+        t = torch.as_tensor(t, device="cpu")
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{fn}: argument 't' must be integer time indices, got {t!r}") from err
+    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+        raise TypeError(f"{fn}: argument 't' must be integer time indices, got {t.dtype} "
+                        f"{t.reshape(-1)[:4].tolist()}")
+    return t.long()
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,25 +96,31 @@ class NoiseSchedule:
     def sqrt_one_minus_alphas_cumprod(self):
         return (1 - self.alphas_cumprod).sqrt()
 
+    def _coefficient(self, name, fn):
+        if name not in COEFFICIENTS:
+            raise ValueError(f"{fn}: unknown coefficient {name!r}; choose one of {COEFFICIENTS}")
+        return getattr(self, name)
+
     def extract(self, name, t, like):
         """``getattr(self, name)[t]`` as ``like``'s dtype/device, shaped ``t.shape``.
 
         Args:
-            name: attribute name, e.g. ``"alphas_cumprod"``.
-            t: int or integer tensor of time indices in ``0..T``.
+            name: one of ``COEFFICIENTS``, e.g. ``"alphas_cumprod"``.
+            t: int or integer array / tensor of time indices in ``0..T`` (floats and bools raise).
             like: tensor whose dtype and device the result takes.
         """
-        t = torch.as_tensor(t, device="cpu").long()
+        t = _time_indices(t, "extract")
         if (t < 0).any() or (t > self.T).any():
             raise ValueError(f"time index t must lie in 0..{self.T}, got {t.tolist()}")
-        return getattr(self, name)[t].to(dtype=like.dtype, device=like.device)
+        return self._coefficient(name, "extract")[t].to(dtype=like.dtype, device=like.device)
 
     def value(self, name, t):
-        """``getattr(self, name)[t]`` as a float, for one int time ``t`` in ``0..T`` (how the
+        """``getattr(self, name)[t]`` as a float, for one integer time ``t`` in ``0..T`` (how the
         reverse loop reads its coefficients: no tensor indexing per step)."""
+        t = _integer(t, "t", "value")
         if not 0 <= t <= self.T:
             raise ValueError(f"time index t must lie in 0..{self.T}, got {t}")
-        return float(getattr(self, name)[t])
+        return float(self._coefficient(name, "value")[t])
 
     def respace(self, steps):
         """A ``steps``-step schedule on evenly spaced times ``tau_1 < ... < tau_steps = T``.
@@ -93,6 +128,7 @@ class NoiseSchedule:
         Keeps ``alpha_bar`` at the kept times (as in improved-DDPM's respacing), so the posterior
         coefficients of the result step directly from ``tau_i`` to ``tau_{i-1}``.
         """
+        steps = _integer(steps, "steps", "respace")
         if not 1 <= steps <= self.T:
             raise ValueError(f"steps must lie in 1..{self.T}, got {steps}")
         if steps == self.T:
@@ -105,6 +141,7 @@ class NoiseSchedule:
 
 def linear_schedule(T, beta_1=1e-4, beta_T=0.02):
     """Ho et al. (2020): ``beta_t`` linear from ``beta_1`` to ``beta_T``, for ``t = 1..T``."""
+    T = _integer(T, "T", "linear_schedule")
     if T < 1:
         raise ValueError(f"T must be >= 1, got {T}")
     betas = torch.linspace(beta_1, beta_T, T, dtype=torch.float64)
@@ -117,6 +154,7 @@ def cosine_schedule(T, s=0.008, max_beta=0.999):
     ``beta_t = 1 - alpha_bar_t / alpha_bar_{t-1}``, clipped at ``max_beta`` (the last step would
     otherwise be 1, i.e. all signal removed at once).
     """
+    T = _integer(T, "T", "cosine_schedule")
     if T < 1:
         raise ValueError(f"T must be >= 1, got {T}")
     t = torch.arange(T + 1, dtype=torch.float64)
@@ -127,7 +165,7 @@ def cosine_schedule(T, s=0.008, max_beta=0.999):
 
 
 def make_schedule(name, T):
-    """``"cosine"`` or ``"linear"`` by name (used by configs and the CLI)."""
+    """``"cosine"`` or ``"linear"`` by name (used by configs and the CLI); ``T`` an integer."""
     makers = {"cosine": cosine_schedule, "linear": linear_schedule}
     if name not in makers:
         raise ValueError(f"unknown schedule {name!r}; choose one of {sorted(makers)}")

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import pytest
 import torch
@@ -52,8 +53,9 @@ def nan_method(source, model):
 
 @pytest.fixture(scope="module")
 def result():
-    return evaluate({"oracle": oracle, "identity": identity, "nan": nan_method}, fake_samples(),
-                    progress=False, name="fake")
+    with pytest.warns(UserWarning, match="method 'nan' returned 3 of 3 predictions non-finite"):
+        return evaluate({"oracle": oracle, "identity": identity, "nan": nan_method},
+                        fake_samples(), progress=False, name="fake")
 
 
 def test_oracle_is_perfect(result):
@@ -86,6 +88,36 @@ def test_failed_predictions_are_misses(result):
     s = result.summary("nan")
     assert s["re_5deg"] == 0.0 and s["te_2cm"] == 0.0 and s["add_01d"] == 0.0
     assert result.errors["nan"]["re_deg"] == [None, None, None]
+    assert result.invalid == {"oracle": 0, "identity": 0, "nan": 3}
+
+
+def scaled_oracle(source, model):
+    """The right translation with ``2 R``: scored 0 deg and a hit before issue 11."""
+    H = oracle(source, model)
+    H[:3, :3] *= 2
+    return H
+
+
+def reflected_oracle(source, model):
+    H = oracle(source, model)
+    H[:3, 2] *= -1  # det = -1
+    return H
+
+
+def test_non_rotation_predictions_are_counted_misses(tmp_path):
+    methods = {"oracle": oracle, "scaled": scaled_oracle, "reflected": reflected_oracle}
+    with pytest.warns(UserWarning) as record:
+        res = evaluate(methods, fake_samples(), progress=False, warmup=0)
+    lines = sorted(str(w.message) for w in record)
+    assert len(lines) == 2 and "'reflected' returned 3 of 3" in lines[0] and "'scaled'" in lines[1]
+    assert res.invalid == {"oracle": 0, "scaled": 3, "reflected": 3}
+    for m in ("scaled", "reflected"):
+        s = res.summary(m)
+        assert (s["n"], s["re_5deg"], s["te_1cm"], s["te_2cm"], s["add_01d"]) == (3, 0, 0, 0, 0), m
+        assert res.errors[m]["te_cm"] == [None] * 3 and res.errors[m]["add_pass"] == [False] * 3
+    assert res.summary("oracle")["re_5deg"] == 1.0
+    res.to_json(tmp_path / "inv.json")
+    assert EvalResult.from_json(tmp_path / "inv.json").invalid == res.invalid
 
 
 def test_json_round_trip(result, tmp_path):
@@ -103,6 +135,54 @@ def test_json_round_trip(result, tmp_path):
     (tmp_path / "other.json").write_text('{"format": "something else"}')
     with pytest.raises(ValueError, match="not a minireg EvalResult"):
         EvalResult.from_json(tmp_path / "other.json")
+
+
+def test_json_non_finite_metadata_and_atomic_write(result, tmp_path):
+    """Issue 11: NaN visib_fract crashed to_json half-way, leaving a truncated file."""
+    path = tmp_path / "res.json"
+    result.to_json(path)
+    good = path.read_text()
+    res = EvalResult(instances=[dict(result.instances[0], visib_fract=math.nan)],
+                     errors={"A": {"re_deg": [math.inf], "time_ms": [1.0]}},
+                     poses={"A": [[math.nan] + [0.0] * 15]}, name="meta")
+    res.to_json(path)
+    doc = json.loads(path.read_text())
+    assert doc["instances"][0]["visib_fract"] is None and doc["errors"]["A"]["re_deg"] == [None]
+    back = EvalResult.from_json(path)
+    assert back.instances[0]["visib_fract"] is None and math.isnan(back.poses["A"][0][0])
+    assert back.values("A", "re_deg").isnan().all()
+    result.to_json(path)
+    broken = EvalResult(instances=[{"obj_id": object()}])
+    with pytest.raises(TypeError, match=r"to_json\(.*res\.json\).*object is not JSON serializable"):
+        broken.to_json(path)
+    assert path.read_text() == good  # the previous good file survives
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res.json"]  # no temporary left
+
+
+def test_from_json_names_the_file_and_the_problem(result, tmp_path):
+    good = tmp_path / "good.json"
+    result.to_json(good)
+    text = good.read_text()
+    kinds = json.dumps({"format": "minireg.EvalResult/1", "instances": {}, "errors": {},
+                        "poses": []})
+    cases = {"truncated.json": (text[: len(text) // 2], "not JSON"),
+             "binary.json": (None, "not JSON"),
+             "list.json": ("[1, 2]", "not a minireg EvalResult file .format 'list'"),
+             "other.json": ('{"format": "x"}', "not a minireg EvalResult file .format 'x'"),
+             "keys.json": ('{"format": "minireg.EvalResult/1", "instances": []}',
+                           r"without key\(s\) \['errors', 'poses'\]"),
+             "kinds.json": (kinds, ("'instances' must be a JSON list, got dict; 'poses' must be "
+                                    "a JSON dict, got list")),
+             "short.json": (text.replace('"re_deg":[', '"re_deg":[1.0,', 1),
+                            "errors of method 'oracle' must be lists of 3 values")}
+    for name, (body, message) in cases.items():
+        path = tmp_path / name
+        if body is None:
+            path.write_bytes(b"\xff\xfe\x00garbage")
+        else:
+            path.write_text(body)
+        with pytest.raises(ValueError, match=re.escape(str(path)) + ".*" + message):
+            EvalResult.from_json(path)
 
 
 class BatchedOracle:

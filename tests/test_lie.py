@@ -547,3 +547,49 @@ def test_constants_first_made_in_inference_mode_still_allow_gradients():
     xi = torch.full((1, 6), 0.2, dtype=torch.float64, requires_grad=True)
     lie.se3_log(lie.se3_exp(xi)).sum().backward()
     assert torch.isfinite(xi.grad).all()
+
+
+# ----------------------------------------------------------------------------- half precision
+
+HALF_TOL = {torch.float16: 2e-3, torch.bfloat16: 2e-2}  # ~4 ulps of an O(1) entry
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_is_finite_and_matches_float32(dtype):
+    """Issue 11: identity and pure translations gave NaN in float16 (thresholds underflowed)."""
+    g = torch.Generator().manual_seed(29)
+    xi = torch.cat([torch.zeros(1, 6), torch.tensor([[0.1, -0.2, 0.3, 0.0, 0.0, 0.0]]),
+                    0.5 * torch.randn(2, 6, generator=g)])  # identity, translation, generic
+    H = lie.se3_exp(xi).to(dtype)
+    w = torch.full((4,), 0.3)
+    calls = [(lie.se3_exp, (xi,)), (lie.so3_exp, (xi[:, 3:],)), (lie.se3_log, (H,)),
+             (lie.so3_log, (H[:, :3, :3],)), (lie.rotmat_to_quat, (H[:, :3, :3],)),
+             (lie.se3_interpolate, (H, w)), (lie.se3_distance, (H, H))]
+    for fn, args in calls:
+        half = fn(*[a.to(dtype) for a in args])
+        ref = fn(*[a.to(dtype).float() for a in args])  # the same half inputs, in float32
+        assert half.dtype == dtype, fn.__name__
+        assert torch.isfinite(half).all(), fn.__name__
+        assert max_err(half, ref) <= HALF_TOL[dtype], fn.__name__
+    assert max_err(lie.se3_log(H[:2]), xi[:2]) <= HALF_TOL[dtype]  # identity and translation
+    x = xi.to(dtype).requires_grad_()
+    lie.se3_log(lie.se3_exp(x)).sum().backward()
+    assert x.grad.dtype == dtype and torch.isfinite(x.grad).all()
+
+
+def test_is_rotation():
+    R = lie.random_so3(5, torch.Generator().manual_seed(30), dtype=torch.float64)
+    assert lie.is_rotation(R).tolist() == [True] * 5
+    assert lie.is_rotation(R.float()).all() and lie.is_rotation(torch.eye(3)).shape == ()
+    flip = torch.diag(torch.tensor([1.0, 1.0, -1.0]))
+    bad = torch.stack([2 * torch.eye(3), flip, 1.01 * torch.eye(3), torch.zeros(3, 3),
+                       torch.full((3, 3), math.nan), torch.eye(3).index_fill(0, torch.tensor([1]),
+                                                                            math.inf)])
+    assert lie.is_rotation(bad).tolist() == [False] * 6
+    assert lie.is_rotation(1.01 * torch.eye(3), atol=0.03)  # the tolerance is the caller's
+    assert lie.is_rotation(R.reshape(5, 1, 3, 3).half()).shape == (5, 1)  # no det kernel in half
+    torch.testing.assert_close(lie.so3_log(flip), torch.zeros(3))  # so3_log does not validate
+    with pytest.raises(ValueError, match=r"is_rotation: argument 'R'.*\(4, 4\)"):
+        lie.is_rotation(torch.eye(4))
+    with pytest.raises(TypeError, match="rotmat_to_quat: argument 'R'"):
+        lie.rotmat_to_quat([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]])

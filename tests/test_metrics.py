@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,6 +67,22 @@ def test_rotation_error_clamps_and_batches():
         rotation_error_deg(torch.eye(2), torch.eye(3))
 
 
+def test_non_rotation_predictions_have_no_rotation_error():
+    """Issue 11: 2 I scored 0 deg and a reflection 90 deg; now both are undefined (NaN)."""
+    eye = torch.eye(3, dtype=torch.float64)
+    flip = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64))
+    inf = eye.index_fill(0, torch.tensor([0]), math.inf)
+    bad = torch.stack([2 * eye, flip, torch.full_like(eye, math.nan), inf, torch.zeros_like(eye)])
+    assert torch.isnan(rotation_error_deg(bad, eye)).all()
+    mixed = torch.stack([rot_z(30.0), 2 * eye, rot_z(10.0).float().double()])
+    err = rotation_error_deg(mixed, eye)
+    assert err[0].item() == pytest.approx(30.0) and math.isnan(err[1])
+    assert err[2].item() == pytest.approx(10.0)
+    H = make_H(flip, [0.0, 0.0, 0.5])  # (4, 4): the rotation block is checked
+    assert math.isnan(rotation_error_deg(H, torch.eye(4, dtype=torch.float64)).item())
+    assert rotation_error_deg(rot_z(5.0, torch.float32), eye).item() == pytest.approx(5.0, abs=0.05)
+
+
 # ---- translation error ------------------------------------------------------------------------
 
 def test_translation_error_euclidean_and_squared():
@@ -108,6 +125,36 @@ def test_map_at_edge_cases():
         map_at(e, [math.nan])
     with pytest.raises(ValueError):
         map_at(torch.tensor(1.0), [1])
+
+
+def test_map_at_reads_lists_in_float64():
+    """Issue 11: a list went through float32, so 4.9999999 became 5.0 and missed ``< 5``."""
+    assert map_at([4.9999999], 5) == {5.0: 1.0}
+    assert map_at(np.array([4.9999999]), 5) == {5.0: 1.0}
+    assert map_at([[4.9999999, 6.0]], 5)[5.0].tolist() == [0.5]
+    assert paired_bootstrap([4.9999999], [6.0], 5, samples=10)["only_a"] == 1
+    assert map_per_object([4.9999999], [3], 5) == {3: {5.0: 1.0}}
+    with pytest.raises(TypeError, match="'errors'"):
+        map_at(["a", "b"], 5)
+
+
+@pytest.mark.parametrize("thr", [np.float32(5), np.int64(5), np.float64(5), np.array(5.0),
+                                 torch.tensor(5), torch.tensor(5.0, dtype=torch.float64)],
+                         ids=repr)
+def test_map_at_accepts_any_real_scalar_threshold(thr):
+    assert map_at([1.0, 7.0], thr) == {5.0: 0.5}
+    assert map_at([1.0, 7.0], [thr, 10]) == {5.0: 0.5, 10.0: 1.0}
+
+
+def test_map_at_threshold_sequences_and_bad_thresholds():
+    e = [1.0, 7.0]
+    assert map_at(e, torch.tensor([5, 10])) == {5.0: 0.5, 10.0: 1.0}
+    assert map_at(e, np.array([5.0, 10.0])) == {5.0: 0.5, 10.0: 1.0}
+    assert map_at(e, (5,)) == {5.0: 0.5}
+    for bad in (True, np.bool_(True), torch.tensor(True), "5", None, 1 + 2j,
+                torch.tensor([[5.0]]), [torch.tensor([5.0, 6.0])]):
+        with pytest.raises(TypeError, match="'thresholds' must be a real number"):
+            map_at(e, bad)
 
 
 def test_map_per_object():
@@ -226,6 +273,35 @@ def test_add_vs_adds_on_symmetric_ring():
     assert add_error(H, H, pts).item() == 0.0
     batched = add_error(torch.stack([H, H_rot]), H, pts)
     torch.testing.assert_close(batched, torch.stack([add.new_zeros(()), add]))
+
+
+def test_pose_errors_of_an_invalid_prediction_are_undefined():
+    sample, H_hat = _pair(5)
+    sample["model"], sample["model_diameter"] = ring(), 0.1
+    scaled = H_hat.clone()
+    scaled[:3, :3] *= 2
+    nan_t = H_hat.clone()
+    nan_t[1, 3] = math.nan  # a non-finite translation alone also makes it invalid
+    flip = make_H(torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)), [0.0, 0.0, 0.0])
+    for bad in (scaled, nan_t, flip):
+        err = pose_errors(bad, sample)
+        assert not bool(err.valid) and not bool(err.add_pass)
+        for name in ("re_deg", "te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2", "add_cm"):
+            assert math.isnan(getattr(err, name).item()), name
+    both = pose_errors(torch.stack([H_hat, scaled]), sample)  # the valid one is untouched
+    assert both.valid.tolist() == [True, False]
+    good = pose_errors(H_hat, sample)
+    assert bool(good.valid) and both.te_cam_cm[0] == good.te_cam_cm
+    assert both.add_cm[0] == good.add_cm
+
+
+def test_add_and_adds_reject_an_empty_model():
+    """Issue 11: ADD-S raised IndexError and ADD returned NaN; both now name 'model_points'."""
+    H = torch.eye(4, dtype=torch.float64)
+    for symmetric in (False, True):
+        for empty in (torch.zeros(0, 3), torch.zeros(2, 0, 3)):
+            with pytest.raises(ValueError, match="'model_points' has no points"):
+                add_error(H, H, empty, symmetric=symmetric)
 
 
 def test_pose_errors_add_pass():

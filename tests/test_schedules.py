@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -76,3 +77,52 @@ def test_bad_betas_and_names():
     with pytest.raises(ValueError, match="unknown schedule"):
         make_schedule("sigmoid", 10)
     assert make_schedule("linear", 10).T == 10
+
+
+@pytest.mark.parametrize("bad", [2.5, 3.0, True, np.float64(3.0), torch.tensor(3.0),
+                                 torch.tensor([3]), "3", None], ids=repr)
+def test_non_integer_T_and_steps_are_rejected(bad):
+    """Issue 11: make_schedule("cosine", 2.5) silently gave T = 3."""
+    for make in (lambda: make_schedule("cosine", bad), lambda: make_schedule("linear", bad),
+                 lambda: linear_schedule(bad), lambda: cosine_schedule(bad)):
+        with pytest.raises(TypeError, match="argument 'T' must be an integer"):
+            make()
+    with pytest.raises(TypeError, match="respace: argument 'steps' must be an integer"):
+        cosine_schedule(10).respace(bad)
+
+
+def test_integer_types_are_accepted():
+    for T in (np.int64(7), np.int32(7), torch.tensor(7), np.array(7)):
+        s = make_schedule("cosine", T)
+        assert s.T == 7 and type(s.T) is int
+        torch.testing.assert_close(s.betas, cosine_schedule(7).betas)
+    assert cosine_schedule(10).respace(np.int64(5)).T == 5
+    s, like = cosine_schedule(10), torch.zeros(1, dtype=torch.float64)
+    for t in (3, np.int64(3), torch.tensor(3), torch.tensor(3, dtype=torch.int32), [3],
+              np.array([3])):
+        assert s.extract("betas", t, like).reshape(-1).tolist() == [s.betas[3].item()]
+    for t in (3, np.int64(3), torch.tensor(3)):
+        assert s.value("betas", t) == s.betas[3].item()
+
+
+def test_non_integer_times_are_rejected():
+    """Issue 11: extract(t=1.7) truncated to t = 1."""
+    s, like = cosine_schedule(10), torch.zeros(1)
+    for bad in (1.7, True, torch.tensor([1.0, 2.0]), [1.5], np.array([1.0]), torch.tensor([True])):
+        with pytest.raises(TypeError, match="extract: argument 't' must be integer time indices"):
+            s.extract("betas", bad, like)
+    with pytest.raises(TypeError, match="extract: argument 't'"):
+        s.extract("betas", "1", like)
+    for bad in (1.7, True, np.float32(2.0), torch.tensor(2.0), torch.tensor([2, 3])):
+        with pytest.raises(TypeError, match="value: argument 't' must be an integer"):
+            s.value("betas", bad)
+
+
+def test_unknown_coefficient_is_named():
+    s = cosine_schedule(10)
+    with pytest.raises(ValueError, match="value: unknown coefficient 'T'"):
+        s.value("T", 1)
+    with pytest.raises(ValueError, match="extract: unknown coefficient 'gamma0'"):
+        s.extract("gamma0", 1, torch.zeros(1))
+    abar = s.value("alphas_cumprod", 4)
+    assert s.value("sqrt_alphas_cumprod", 4) == pytest.approx(math.sqrt(abar))
