@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from .lie import se3_exp, se3_interpolate, se3_log, transform_points
+from .nets.base import Surrogate  # the contract only (torch, no minireg imports): no layer cycle
 from .schedules import NoiseSchedule, make_schedule
 
 
@@ -155,9 +156,10 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
 
     Args:
         surrogate: ``surrogate(X_t (B, N, 3), M (B, M, 3)) -> (B, 4, 4)`` predicting ``H_{t->0}``.
-            If it has ``encode_model(M)``, the model features are computed once and passed as
-            ``model_features=`` at every step; likewise ``encode_source(X)`` (what a rigid motion
-            of the source leaves unchanged, e.g. its kNN graph) as ``source_graph=``.
+            A :class:`~minireg.nets.base.Surrogate` gets its model cache (``encode_model(M)``,
+            once) as ``model_features=`` and its source graph (``encode_source(X)``: what a rigid
+            motion leaves unchanged) as ``source_graph=`` at every step, and its
+            ``reverse_kwargs(steps)``; any other callable is simply called.
         source: ``(B, N, 3)`` centred source clouds (metres).
         model: ``(B, M, 3)`` model clouds (metres).
         schedule: the *inference* schedule (the paper builds a fresh 5-step cosine schedule).
@@ -167,8 +169,8 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
         enable_grad: keep autograd on. Off by default: the loop runs under
             ``torch.inference_mode`` (about a fifth less per-op overhead than ``no_grad``, most of
             the bookkeeping's cost at batch 1) and returns ordinary tensors.
-        surrogate_kwargs: extra keyword arguments for every surrogate call (e.g. RPMNet's
-            ``num_iter``).
+        surrogate_kwargs: keyword arguments for every surrogate call; default: a Surrogate's
+            ``reverse_kwargs(steps)`` (e.g. RPMNet's ``num_iter``).
     Returns:
         ``(B, 4, 4)`` estimated ``H_0``, or ``(H_0, trajectory)``.
     """
@@ -177,13 +179,12 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
         schedule = schedule.respace(steps)
     with torch.enable_grad() if enable_grad else torch.inference_mode():
         H = torch.eye(4, dtype=source.dtype, device=source.device).expand(source.shape[0], 4, 4)
-        encode = getattr(surrogate, "encode_model", None)
-        kwargs = dict(surrogate_kwargs or {})
-        if encode is not None:
-            kwargs["model_features"] = encode(model)
-        encode_source = getattr(surrogate, "encode_source", None)
-        if encode_source is not None:  # X_t = H_t X is a rigid motion of X
-            kwargs["source_graph"] = encode_source(source)
+        kwargs = {}
+        if isinstance(surrogate, Surrogate):
+            kwargs = surrogate.reverse_kwargs(schedule.T) if surrogate_kwargs is None else {}
+            kwargs["model_features"] = surrogate.encode_model(model)
+            kwargs["source_graph"] = surrogate.encode_source(source)  # X_t = H_t X: rigid motion
+        kwargs.update(surrogate_kwargs or {})
         trajectory = [H]
         for t in range(schedule.T, 0, -1):
             pred = surrogate(transform_points(H, source), model, **kwargs)  # X_t = T(X, H_t)

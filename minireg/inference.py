@@ -36,7 +36,8 @@ class Registrar:
         deterministic: Eq. 12's mean (True) or Eq. 9's sample.
         n_source, n_model: if given (integers >= 1), the first ``n`` points of each cloud are used
             (the points a network was trained with; stored clouds are already random draws).
-        surrogate_kwargs: passed to every network call; by default :func:`reverse_kwargs`.
+        surrogate_kwargs: passed to every network call; by default the network's
+            ``reverse_kwargs(steps)`` (:class:`~minireg.nets.base.Surrogate`).
     """
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
@@ -48,8 +49,7 @@ class Registrar:
             if n is not None:
                 _check_count(n, name)
         self.net = net.eval()
-        self.surrogate_kwargs = reverse_kwargs(net, steps) if surrogate_kwargs is None \
-            else surrogate_kwargs
+        self.surrogate_kwargs = surrogate_kwargs
         self.n_source, self.n_model = n_source, n_model
         self.diffusion = diffusion or DiffusionConfig()
         self.steps = steps
@@ -101,21 +101,6 @@ def _as_cloud(points, name, like):
     if points.dim() not in (2, 3) or points.shape[-1] != 3:
         raise ValueError(f"'{name}' must have shape (N, 3) or (B, N, 3), got {tuple(points.shape)}")
     return points.to(like)
-
-
-def reverse_kwargs(net, steps):
-    """Network options for a ``steps``-step registration.
-
-    RPMNet iterates internally (5 times at test time). Inside the reverse process, whose steps
-    already iterate, it runs its training count (2) per step: chosen on the validation render
-    (``MINIREG_SYNTH_VAL``, 304 pairs; ``bench_ablation.py --split val``), where the 5-step
-    Diff-RPMNet reached 0.46 / 0.60 / 0.60 / 0.59 at 5 deg with 1 / 2 / 3 / 5 inner iterations
-    (at its card's inference points, 512 / 1024). One-step rows keep 5.
-    """
-    cfg = net.config() if hasattr(net, "config") else {}
-    if steps > 1 and "num_iter_train" in cfg:
-        return {"num_iter": cfg["num_iter_train"]}
-    return {}
 
 
 def card_points(card):

@@ -46,6 +46,15 @@ class TrainConfig:
     net_kwargs: dict = field(default_factory=dict)
     max_minutes: float | None = None  # stop after this wall time (CPU budgets); None = no limit
     num_workers: int = 0
+    #: Encode each distinct object's model cloud once per batch (the pairs of one object then share
+    #: one draw of its model points): the same gradients as encoding each pair's copy, at a
+    #: fraction of the cost when a batch holds few objects (TUD-L: 3). Needs ``obj_id`` in the
+    #: samples; single process only.
+    share_models: bool = False
+    #: Also save ``last.pt`` every this many minutes inside an epoch, so that a run cut off (a
+    #: session that ends) resumes where it was; each epoch's order is then drawn from
+    #: ``(seed, epoch)``, so a resumed epoch skips exactly the batches it had done.
+    checkpoint_minutes: float | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -55,9 +64,29 @@ class TrainConfig:
 
 
 def collate(samples):
-    """Stack sample dicts into ``source (B, N, 3)``, ``model (B, M, 3)``, ``H0 (B, 4, 4)``."""
-    return {k: torch.stack([torch.as_tensor(s[k], dtype=torch.float32) for s in samples])
-            for k in ("source", "model", "H0")}
+    """Stack sample dicts into ``source (B, N, 3)``, ``model (B, M, 3)``, ``H0 (B, 4, 4)``, and
+    ``obj_id (B,)`` when every sample has one."""
+    batch = {k: torch.stack([torch.as_tensor(s[k], dtype=torch.float32) for s in samples])
+             for k in ("source", "model", "H0")}
+    if all("obj_id" in s for s in samples):
+        batch["obj_id"] = torch.tensor([int(s["obj_id"]) for s in samples])
+    return batch
+
+
+def distinct_models(batch):
+    """One model cloud per distinct object of ``batch``: ``(U, M, 3)`` (each object's first
+    pair's cloud) and the ``(B,)`` index of every pair's object into them."""
+    _, index = torch.unique(batch["obj_id"], return_inverse=True)
+    first = torch.stack([(index == u).nonzero()[0, 0] for u in range(int(index.max()) + 1)])
+    return batch["model"][first], index
+
+
+def _predict(net, model, batch, X_t, share):
+    """The surrogate's ``H_{t->0}`` for the batch; with ``share``, one model encoding per object."""
+    if not share:
+        return model(X_t, batch["model"])
+    models, index = distinct_models(batch)
+    return net(X_t, models[index], model_features=net.encode_model(models).select(index))
 
 
 def training_inputs(batch, config, schedule, generator=None):
@@ -103,34 +132,44 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     log = {"config": _config_dict(config), "epochs": [], "world_size": world,
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "torch": torch.__version__, "threads": torch.get_num_threads()}
-    start_epoch = 0
+    start_epoch, start_batch, noise_state = 0, 0, None
     if resume and out_dir and (out_dir / "last.pt").exists():
         state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
         net.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
+        start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
+        noise_state = state.get("noise_rng")
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None
+    order = torch.Generator().manual_seed(config.seed)
     loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=sampler is None,
                         sampler=sampler, collate_fn=collate, drop_last=len(dataset) > config.batch_size,
-                        num_workers=config.num_workers,
-                        generator=torch.Generator().manual_seed(config.seed))
+                        num_workers=config.num_workers, generator=order)
     gen = torch.Generator().manual_seed(config.seed + 1000 * rank)
+    if noise_state is not None:
+        gen.set_state(noise_state)
+    share = config.share_models and world == 1
     t_start = time.perf_counter() - log.get("wall_s", 0.0)
+    t_saved = time.perf_counter()
     stop = False
     for epoch in range(start_epoch, config.epochs):
         for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
             if hasattr(obj, "set_epoch"):
                 obj.set_epoch(epoch)
+        if config.checkpoint_minutes:
+            order.manual_seed(config.seed * 100_003 + epoch)
         net.train()
         total, count, t0 = 0.0, 0, time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress or rank,
                    leave=False)
-        for batch in bar:
+        for i, batch in enumerate(bar):
+            if i < start_batch:  # done before the resumed mid-epoch save
+                continue
             batch = {k: v.to(device) for k, v in batch.items()}
             X_t, target = training_inputs(batch, config, schedule, gen)
-            loss = surrogate_l1_loss(model(X_t, batch["model"]), target, X_t)  # Eq. 13
+            loss = surrogate_l1_loss(_predict(net, model, batch, X_t, share), target, X_t)  # Eq. 13
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -141,13 +180,19 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
             if config.max_minutes and time.perf_counter() - t_start > 60 * config.max_minutes:
                 stop = True
                 break
+            if (config.checkpoint_minutes and rank == 0 and out_dir
+                    and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
+                log["wall_s"] = time.perf_counter() - t_start
+                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state())
+                t_saved = time.perf_counter()
+        start_batch = 0
         epoch_s = time.perf_counter() - t0
         log["epochs"].append({"epoch": epoch + 1, "loss": total / max(count, 1), "pairs": count,
                               "seconds": epoch_s, "pairs_per_s": count / max(epoch_s, 1e-9),
                               "complete": not stop})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            _save_state(out_dir, net, opt, epoch + 1, log)
+            _save_state(out_dir, net, opt, epoch + 1, log, noise_rng=gen.get_state())
         if stop:
             break
     if world > 1:
@@ -165,10 +210,13 @@ def _config_dict(config):
     return d
 
 
-def _save_state(out_dir, net, opt, epoch, log):
+def _save_state(out_dir, net, opt, epoch, log, batch=0, noise_rng=None):
+    """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
+    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "log": log, "net": log["config"]["model"], "net_config": net.config()}, tmp)
+                "batch": batch, "noise_rng": noise_rng, "log": log, "net": log["config"]["model"],
+                "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))

@@ -12,6 +12,7 @@ from minireg.diffusion import (
 )
 from minireg.geometry import OracleSurrogate, weighted_procrustes
 from minireg.lie import random_se3, se3_exp, se3_interpolate, se3_inverse, se3_log, transform_points
+from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.schedules import cosine_schedule, linear_schedule
 
 
@@ -142,23 +143,33 @@ def test_register_keeps_autograd_when_asked():
     assert pose.grad is not None and torch.isfinite(pose.grad).all()
 
 
-def test_register_respaces_and_uses_model_cache():
-    calls = {"encode": 0, "step": 0}
+def test_register_calls_the_surrogate_contract():
+    calls = {"encode_model": 0, "encode_source": 0, "step": 0, "kwargs": []}
 
-    class Cached:
+    class Cached(Surrogate):
         def encode_model(self, model):
-            calls["encode"] += 1
-            return model.mean(1)
+            calls["encode_model"] += 1
+            return ModelCache(model=model)
 
-        def __call__(self, X_t, model, model_features=None):
-            assert model_features is not None
+        def encode_source(self, source):
+            calls["encode_source"] += 1
+            return SourceGraph(idx=torch.zeros(*source.shape[:2], 1, dtype=torch.long))
+
+        def reverse_kwargs(self, steps):
+            return {"steps_seen": steps}
+
+        def forward(self, X_t, model, model_features=None, source_graph=None, steps_seen=None):
+            assert isinstance(model_features, ModelCache) and isinstance(source_graph, SourceGraph)
             calls["step"] += 1
+            calls["kwargs"].append(steps_seen)
             return torch.eye(4).expand(X_t.shape[0], 4, 4)
 
     src = torch.randn(2, 10, 3)
     H = register(Cached(), src, src, cosine_schedule(200), steps=5)
-    assert calls == {"encode": 1, "step": 5}
+    assert calls == {"encode_model": 1, "encode_source": 1, "step": 5, "kwargs": [5] * 5}
     torch.testing.assert_close(H, torch.eye(4).expand(2, 4, 4))
+    register(Cached(), src, src, cosine_schedule(3), surrogate_kwargs={"steps_seen": -1})
+    assert calls["kwargs"][-3:] == [-1] * 3  # explicit kwargs replace the contract's defaults
 
 
 def test_register_rejects_bad_clouds():

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_points
+from minireg.losses import surrogate_l1_loss
 from minireg.nets import DCP, RPMNet, build_surrogate
 from minireg.nets import common as nets_common
 from minireg.nets.common import (
@@ -21,14 +22,9 @@ from minireg.nets.common import (
 )
 from minireg.nets.rpmnet import sinkhorn_match
 
-try:
-    from minireg.losses import surrogate_l1_loss
-except ImportError:  # written by the lead; the same Eq. 13 inline until then
-    def surrogate_l1_loss(H_pred, H_true, points):
-        return (transform_points(H_true, points) - transform_points(H_pred, points)).abs().sum(
-            -1).mean()
-
 NETS = ["dcp", "rpmnet"]
+#: Networks whose matching features a rigid motion of either cloud leaves unchanged.
+INVARIANT = [("dcp", {"features": "ppf"}), ("rpmnet", {"features": "ppf"})]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -200,6 +196,7 @@ def test_point_pair_features_are_invariant_and_offsets_rotate():
 
 
 @pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("dcp", {"dynamic_graph": True}),
+                                            ("dcp", {"features": "ppf+xyz"}), *INVARIANT,
                                             ("rpmnet", {}), ("rpmnet", {"radius": None})])
 def test_forward_shapes_dtype_and_proper_se3(name, kwargs):
     source, model, _ = make_pairs(B=3)
@@ -231,18 +228,78 @@ def test_cached_model_features_give_the_same_output(name):
     torch.testing.assert_close(H_cached, H, atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name):
+@pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("rpmnet", {}), *INVARIANT])
+def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name, kwargs):
     source, model, _ = make_pairs(B=2)
-    net = small_net(name).eval()
+    net = small_net(name, **kwargs).eval()
     with torch.no_grad():
         graph = net.encode_source(source)
         for seed in range(3):
             moved = transform_points(random_se3(2, 0.05, generator=torch.Generator().manual_seed(seed)),
                                      source)
-            # equal up to float rounding of the recomputed PCA normals (0.02 mm seen)
+            # equal up to float rounding of the recomputed PCA normals (0.02 mm seen; PPF-only
+            # inputs pass every normal's rounding on to the matches: 0.5 mm seen)
             torch.testing.assert_close(net(moved, model, source_graph=graph), net(moved, model),
-                                       atol=1e-4, rtol=0)
+                                       atol=2e-3 if kwargs else 1e-4, rtol=0)
+
+
+@pytest.mark.parametrize(("name", "kwargs"), INVARIANT)
+def test_ppf_features_make_the_prediction_equivariant(name, kwargs):
+    """Rotating the source by R and the model by Q turns H into Q H R^-1: the matches do not
+    change, only the frames they are expressed in (up to float rounding in the PCA normals)."""
+    source, model, _ = make_pairs(B=2, angle=2.5)
+    net = small_net(name, **kwargs).eval()
+    g = torch.Generator().manual_seed(3)
+    R, Q = (so3_exp(3.0 * torch.randn(2, 3, generator=g)) for _ in range(2))
+    with torch.no_grad():
+        H = net(source, model)
+        H_moved = net(source @ R.transpose(-1, -2), model @ Q.transpose(-1, -2))
+    TR, TQ = torch.eye(4).repeat(2, 1, 1), torch.eye(4).repeat(2, 1, 1)
+    TR[:, :3, :3], TQ[:, :3, :3] = R, Q
+    torch.testing.assert_close(H_moved, TQ @ H @ se3_inverse(TR), atol=2e-3, rtol=0)
+
+
+def test_xyz_features_are_not_rotation_invariant():
+    source, model, _ = make_pairs(B=1)
+    net = small_net("dcp", features="ppf+xyz").eval()
+    R = so3_exp(torch.tensor([[0.0, 0.0, 2.0]]))
+    with torch.no_grad():
+        H, H_moved = net(source, model), net(source @ R.transpose(-1, -2), model)
+    assert not torch.allclose(H_moved[:, :3, :3] @ R, H[:, :3, :3], atol=1e-3)
+
+
+@pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("rpmnet", {}), *INVARIANT])
+def test_model_cache_of_distinct_objects_serves_their_pairs(name, kwargs):
+    """Training encodes each distinct model once per batch and spreads it with ``select``."""
+    source, model, _ = make_pairs(B=2)
+    net = small_net(name, **kwargs)
+    index = torch.tensor([0, 1, 1, 0])
+    sources, models = source[index], model[index]
+    H = net(sources, models)
+    H_shared = net(sources, models, model_features=net.encode_model(model).select(index))
+    torch.testing.assert_close(H_shared, H, atol=1e-5, rtol=0)
+    surrogate_l1_loss(H_shared, torch.eye(4).expand(4, 4, 4), sources).backward()
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+
+
+def test_unsigned_ppf_ignore_the_signs_of_the_normals():
+    g = torch.Generator().manual_seed(4)
+    points = torch.randn(1, 30, 3, generator=g)
+    idx = knn(points, 6)
+    normals = estimate_normals(points, idx)
+    flips = torch.where(torch.rand(1, 30, 1, generator=g) < 0.5, -1.0, 1.0)
+    _, signed = point_pair_features(points, normals, idx)
+    _, ppf = point_pair_features(points, normals, idx, unsigned=True)
+    _, ppf_flipped = point_pair_features(points, normals * flips, idx, unsigned=True)
+    torch.testing.assert_close(ppf_flipped, ppf, atol=1e-5, rtol=0)
+    assert ppf[..., :3].max() <= torch.pi / 2 + 1e-6 < signed[..., :3].max()
+
+
+def test_bad_features_are_named():
+    with pytest.raises(ValueError, match="'features' must be one of"):
+        DCP(features="rgb")
+    with pytest.raises(ValueError, match="'features' must be one of"):
+        RPMNet(features="xyz")
 
 
 @pytest.mark.parametrize("name", NETS)
@@ -318,8 +375,8 @@ def test_rpmnet_moved_source_geometry_is_the_rotated_cached_one():
     R = H[:, None, None, :3, :3]
     torch.testing.assert_close(offsets_moved, (R @ offsets.unsqueeze(-1)).squeeze(-1),
                                atol=1e-5, rtol=0)
-    torch.testing.assert_close(graph_moved["ppf"], graph["ppf"], atol=1e-3, rtol=0)
-    assert torch.equal(graph_moved["idx"], graph["idx"])
+    torch.testing.assert_close(graph_moved.ppf, graph.ppf, atol=1e-3, rtol=0)
+    assert torch.equal(graph_moved.idx, graph.idx)
     # the reverse process reuses the graph of X for X_t: offsets recomputed, the rest kept
     offsets_cached, _ = net._geometry(transform_points(H, source), graph)
     torch.testing.assert_close(offsets_cached, offsets_moved, atol=1e-6, rtol=0)
@@ -354,11 +411,11 @@ def test_bad_inputs_raise_value_errors_naming_the_argument(name):
     with pytest.raises(ValueError, match="different 'model'"):
         net(source, model, model_features=net.encode_model(model + 0.01))
     other = small_net("rpmnet" if name == "dcp" else "dcp")
-    with pytest.raises(ValueError, match="'model_features' must be the dict"):
+    with pytest.raises(TypeError, match="'model_features' must be the .*ModelCache returned by"):
         net(source, model, model_features=other.encode_model(model))
     with pytest.raises(ValueError, match="'source_graph' was computed for a cloud of shape"):
         net(source, model, source_graph=net.encode_source(source[:, :20]))
-    with pytest.raises(ValueError, match="'source_graph' must be the dict"):
+    with pytest.raises(TypeError, match="'source_graph' must be the .*SourceGraph returned by"):
         net(source, model, source_graph=other.encode_source(source))
 
 

@@ -17,8 +17,10 @@ from minireg.inference import (
     shipped_methods,
 )
 from minireg.lie import random_se3, transform_points
+from minireg.losses import surrogate_l1_loss
+from minireg.nets import build_surrogate
 from minireg.schedules import cosine_schedule
-from minireg.train import TrainConfig, collate, train, training_inputs
+from minireg.train import TrainConfig, _predict, collate, distinct_models, train, training_inputs
 
 TINY_DCP = {"k": 8, "edge_channels": [16, 16], "emb_dims": 16, "heads": 2, "ff_dims": 32}
 
@@ -58,6 +60,76 @@ def test_train_logs_checkpoints_and_resumes(tmp_path):
     cfg3 = TrainConfig(model="dcp", mode="diffusion", epochs=3, batch_size=4, net_kwargs=TINY_DCP)
     _, log3 = train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
     assert [e["epoch"] for e in log3["epochs"]] == [1, 2, 3]  # resumed, not restarted
+
+
+def _object_samples(n, n_objects=2, seed=0):
+    """Pairs of ``n_objects`` objects (``obj_id`` 1, 2, ...), each pair with its own pose."""
+    g = torch.Generator().manual_seed(seed)
+    models = [0.05 * torch.randn(64, 3, generator=g) * torch.tensor([2.0, 1.0, 0.5])
+              for _ in range(n_objects)]
+    out = []
+    for i in range(n):
+        H0 = random_se3(1, trans_scale=0.02, generator=g)[0]
+        model = models[i % n_objects]
+        out.append({"source": transform_points(torch.linalg.inv(H0), model), "model": model,
+                    "H0": H0, "obj_id": i % n_objects + 1})
+    return out
+
+
+def _weights(net):
+    return torch.cat([p.detach().flatten() for p in net.parameters()])
+
+
+@pytest.mark.parametrize("name", ["dcp", "rpmnet"])
+def test_shared_model_encoding_gives_the_same_loss_and_gradients(name):
+    """One model encoding per object and batch: the same loss and gradients as one per pair."""
+    kwargs = TINY_DCP if name == "dcp" else {"k": 8, "feat_dim": 8, "annealing_channels": [8, 16]}
+    batch = collate(_object_samples(6))
+    models, index = distinct_models(batch)
+    assert models.shape[0] == 2 and torch.equal(models[index], batch["model"])
+    grads = []
+    for share in (False, True):
+        torch.manual_seed(0)
+        net = build_surrogate(name, **kwargs).train()
+        loss = surrogate_l1_loss(_predict(net, net, batch, batch["source"], share), batch["H0"],
+                                 batch["source"])
+        loss.backward()
+        grads.append((loss.detach(), torch.cat([p.grad.flatten() for p in net.parameters()])))
+    torch.testing.assert_close(grads[1][0], grads[0][0], atol=1e-6, rtol=0)
+    torch.testing.assert_close(grads[1][1], grads[0][1], atol=1e-5, rtol=1e-4)
+
+
+class _Cut(Exception):
+    pass
+
+
+class _CutAfter(list):
+    """A dataset that fails on its ``n``-th item, like a session stopped in the middle of a run."""
+
+    def __init__(self, samples, n):
+        super().__init__(samples)
+        self.n = n
+
+    def __getitem__(self, i):
+        self.n -= 1
+        if self.n < 0:
+            raise _Cut
+        return super().__getitem__(i)
+
+
+def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
+    cfg = TrainConfig(model="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                      checkpoint_minutes=1e-9)  # save after every batch
+    whole, _ = train(cfg, _object_samples(8), progress=False, device="cpu")
+    with pytest.raises(_Cut):  # cut in the second epoch's third batch (8 + 4 items done)
+        train(cfg, _CutAfter(_object_samples(8), 13), out_dir=tmp_path, progress=False,
+              device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    assert (state["epoch"], state["batch"]) == (1, 2)
+    resumed, log = train(cfg, _object_samples(8), out_dir=tmp_path, resume=True, progress=False,
+                         device="cpu")
+    assert [e["epoch"] for e in log["epochs"]] == [1, 2]
+    torch.testing.assert_close(_weights(resumed), _weights(whole), atol=1e-6, rtol=0)
 
 
 def test_overfit_one_batch_reduces_the_loss():

@@ -76,35 +76,6 @@ def check_pair(source, model, k, dtype=None):
                          f"{source.shape[0]} and {model.shape[0]}")
 
 
-def check_model_features(features, model, keys, owner):
-    """Check that ``features`` came from ``owner.encode_model(model)``; returns ``features``."""
-    if not isinstance(features, dict) or features.get("net") != owner:
-        raise ValueError(f"'model_features' must be the dict returned by {owner}.encode_model")
-    missing = [key for key in keys if key not in features]
-    if missing:
-        raise ValueError(f"'model_features' lacks the entries {missing}")
-    cached = features["model"]
-    if cached.shape != model.shape or not torch.equal(cached, model):
-        raise ValueError("'model_features' was computed for a different 'model' cloud "
-                         f"(shape {tuple(cached.shape)} vs {tuple(model.shape)})")
-    return features
-
-
-def check_source_graph(graph, source, owner):
-    """Check that ``graph`` came from ``owner.encode_source`` of a cloud shaped like ``source``.
-
-    The graph holds what a rigid motion leaves unchanged (neighbour indices, and for RPMNet the
-    point-pair features), so it stays valid for every ``X_t = H_t X`` of the reverse process; it
-    cannot tell a moved copy of the cloud from a different cloud with the same shape.
-    """
-    if not isinstance(graph, dict) or graph.get("net") != owner:
-        raise ValueError(f"'source_graph' must be the dict returned by {owner}.encode_source")
-    if tuple(graph["idx"].shape[:2]) != tuple(source.shape[:2]):
-        raise ValueError(f"'source_graph' was computed for a cloud of shape "
-                         f"{tuple(graph['idx'].shape[:2])} (B, N), not {tuple(source.shape[:2])}")
-    return graph
-
-
 def knn(points, k):
     """Indices of the ``k`` nearest neighbours of every point, itself included.
 
@@ -203,7 +174,7 @@ def _angle(a, b):
 
 
 @torch.no_grad()
-def point_pair_features(points, normals, idx):
+def point_pair_features(points, normals, idx, unsigned=False):
     """Offsets and point-pair features of every neighbourhood (RPMNet's early-fusion inputs).
 
     For a point ``p`` with normal ``n`` and neighbour ``q`` with normal ``n_q``, ``d = q - p``:
@@ -214,15 +185,19 @@ def point_pair_features(points, normals, idx):
         points: ``(B, N, 3)``.
         normals: ``(B, N, 3)`` unit normals.
         idx: ``(B, N, k)`` neighbourhoods.
+        unsigned: fold each angle onto ``[0, pi/2]`` (``min(a, pi - a)``), so that flipping any
+            normal changes nothing: a partial scan and a complete model orient their PCA normals
+            differently where the surface is concave.
     Returns:
         offsets ``(B, N, k, 3)`` (units of ``points``) and PPF ``(B, N, k, 4)`` (radians, units).
     """
     offsets = gather(points, idx) - points.unsqueeze(2)
     n_p = normals.unsqueeze(2).expand_as(offsets)
     n_q = gather(normals, idx)
-    ppf = torch.stack([_angle(n_p, offsets), _angle(n_q, offsets), _angle(n_p, n_q),
-                       offsets.norm(dim=-1)], dim=-1)
-    return offsets, ppf
+    angles = torch.stack([_angle(n_p, offsets), _angle(n_q, offsets), _angle(n_p, n_q)], dim=-1)
+    if unsigned:
+        angles = torch.minimum(angles, math.pi - angles)
+    return offsets, torch.cat([angles, offsets.norm(dim=-1, keepdim=True)], dim=-1)
 
 
 def mlp(channels: Sequence[int], last_act=True, norm=True):

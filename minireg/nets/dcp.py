@@ -7,6 +7,13 @@ In the diffusion paper this network is the surrogate of Eq. 12, trained with the
 Attention costs grow as ``N^2 + M^2 + N M`` per head, so the compact defaults use few heads and a
 small ``emb_dims``.
 
+Input features (``features``): ``"xyz"`` the coordinates (DCP's own, what the minireg-synth
+checkpoints use); ``"ppf"`` a learned embedding of each point's point-pair features (angles
+between PCA normals and offsets, and distances: what a rigid motion leaves unchanged), so the
+whole network is rotation-invariant and a part turned by 150 degrees looks the same; ``"ppf+xyz"``
+both, so the network can also use where the points are once the reverse process has brought the
+source near the model (the reference code's Diff-DCP fuses coordinates and PPF the same way).
+
 Differences from the reference code, all deliberate: ``LayerNorm`` instead of ``BatchNorm`` (no
 train/eval gap, any batch size), the kNN graph is built on coordinates once per cloud (DGCNN's
 feature-space graph is available with ``dynamic_graph=True``), and the edge function is linear
@@ -17,23 +24,41 @@ normalisation and activation applied after the pooling.
 import copy
 import itertools
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
     check_cloud,
-    check_model_features,
     check_pair,
-    check_source_graph,
+    estimate_normals,
     knn,
     mlp,
     neighbour_max,
+    point_pair_features,
     weighted_procrustes,
 )
 
-_NET = "DCP"
+FEATURES = ("xyz", "ppf", "ppf+xyz")
+
+
+@dataclass(frozen=True)
+class DCPModelCache(ModelCache):
+    """``features``, encoder ``memory`` and the decoder's ``self_attended`` stage, ``(B, M, d)``."""
+
+    features: torch.Tensor
+    memory: torch.Tensor
+    self_attended: torch.Tensor
+
+
+@dataclass(frozen=True)
+class DCPSourceGraph(SourceGraph):
+    """The coordinate kNN graph ``idx (B, N, k)`` and, for PPF inputs, ``ppf (B, N, k, 4)``."""
+
+    ppf: torch.Tensor | None = None
 
 
 class EdgeConv(nn.Module):
@@ -52,24 +77,57 @@ class EdgeConv(nn.Module):
         return F.leaky_relu(self.norm(h), 0.2)
 
 
-class DGCNN(nn.Module):
-    """Stacked EdgeConvs whose outputs are concatenated and projected to ``emb_dims`` per point."""
+class PPFEmbedding(nn.Module):
+    """Per point, ``MLP(max_j MLP(PPF_ij))`` over its ``k`` neighbours: ``(B, N, k, 4) -> (B, N, C)``.
 
-    def __init__(self, channels, emb_dims, k, dynamic_graph):
+    Unsigned PPF (see :func:`~minireg.nets.common.point_pair_features`) make it invariant to rigid
+    motions and to the signs of the normals.
+    """
+
+    def __init__(self, channels):
         super().__init__()
-        widths = (3, *channels)
+        self.edge = mlp([4, channels, 2 * channels], last_act=False, norm=False)
+        self.point = mlp([2 * channels, channels])
+
+    def forward(self, ppf):
+        return self.point(F.relu(self.edge(ppf).amax(dim=2)))
+
+
+class DGCNN(nn.Module):
+    """Stacked EdgeConvs whose outputs are concatenated and projected to ``emb_dims`` per point.
+
+    Inputs per point: the scaled coordinates (``"xyz"``), a :class:`PPFEmbedding` (``"ppf"``), or
+    both concatenated (``"ppf+xyz"``).
+    """
+
+    def __init__(self, channels, emb_dims, k, dynamic_graph, features="xyz"):
+        super().__init__()
+        self.ppf = PPFEmbedding(channels[0]) if "ppf" in features else None
+        c_in = (channels[0] if self.ppf is not None else 0) + (3 if "xyz" in features else 0)
+        widths = (c_in, *channels)
         self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in itertools.pairwise(widths))
         self.project = mlp([sum(channels), emb_dims])
-        self.k, self.dynamic_graph = k, dynamic_graph
+        self.k, self.dynamic_graph, self.use_xyz = k, dynamic_graph, "xyz" in features
 
-    def forward(self, points, idx=None):
+    def graph(self, points):
+        """The rigid-invariant part of ``points (B, N, 3)`` (scaled): kNN ``idx`` and, for PPF
+        inputs, the unsigned PPF over the same neighbourhoods."""
+        idx = knn(points, self.k)
+        if self.ppf is None:
+            return idx, None
+        return idx, point_pair_features(points, estimate_normals(points, idx), idx, unsigned=True)[1]
+
+    def forward(self, points, idx=None, ppf=None):
         """``points (B, N, 3)`` (scaled coordinates) -> ``(B, N, emb_dims)``.
 
-        ``idx``: the coordinate kNN graph ``(B, N, k)`` if already known (it is rigid-invariant).
+        ``idx``, ``ppf``: from :meth:`graph` if already known (both rigid-invariant).
         """
         if idx is None:
-            idx = knn(points, self.k)
-        h, outs = points, []
+            idx, ppf = self.graph(points)
+        parts = ([self.ppf(ppf)] if self.ppf is not None else []) + \
+            ([points] if self.use_xyz else [])
+        h = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+        outs = []
         for i, conv in enumerate(self.convs):
             if self.dynamic_graph and i > 0:
                 idx = knn(h, self.k)
@@ -116,7 +174,7 @@ class Transformer(nn.Module):
         return n_out(y)
 
 
-class DCP(nn.Module):
+class DCP(Surrogate):
     """DCP-v2: DGCNN + Transformer + soft correspondences + SVD head.
 
     Args:
@@ -128,18 +186,29 @@ class DCP(nn.Module):
         coord_scale: factor (1/metres) applied to coordinates before the feature networks, so a
             ~10 cm object has unit-sized inputs; the SVD head works in metres.
         dynamic_graph: rebuild the kNN graph in feature space after the first EdgeConv (DGCNN).
+        features: per-point inputs, one of :data:`FEATURES` (see the module docstring).
     """
 
+    model_cache_type = DCPModelCache
+    source_graph_type = DCPSourceGraph
+
     def __init__(self, k=16, edge_channels=(32, 32, 64, 64), emb_dims=48, heads=2, ff_dims=96,
-                 coord_scale=10.0, dynamic_graph=False):
+                 coord_scale=10.0, dynamic_graph=False, features="xyz"):
         super().__init__()
         if emb_dims % heads:
             raise ValueError(f"'emb_dims' ({emb_dims}) must be divisible by 'heads' ({heads})")
+        if features not in FEATURES:
+            raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
+        if int(k) < (3 if "ppf" in features else 1):
+            raise ValueError(f"'k' must be >= 1 (>= 3 for PPF features), got {k}")
         self._config = {"k": int(k), "edge_channels": [int(c) for c in edge_channels],
                         "emb_dims": int(emb_dims), "heads": int(heads), "ff_dims": int(ff_dims),
                         "coord_scale": float(coord_scale), "dynamic_graph": bool(dynamic_graph)}
+        if features != "xyz":  # the minireg-synth checkpoints' configs stay as they were
+            self._config["features"] = features
         self.k, self.coord_scale = int(k), float(coord_scale)
-        self.dgcnn = DGCNN(self._config["edge_channels"], emb_dims, self.k, dynamic_graph)
+        self.dgcnn = DGCNN(self._config["edge_channels"], emb_dims, self.k, dynamic_graph,
+                           features)
         self.transformer = Transformer(emb_dims, heads, ff_dims)
 
     def config(self):
@@ -158,21 +227,20 @@ class DCP(nn.Module):
         Args:
             model: ``(B, M, 3)`` metres.
         Returns:
-            dict with ``model``, its point ``features`` ``(B, M, d)``, the encoder ``memory``
-            ``(B, M, d)`` and the decoder's self-attention stage ``self_attended`` ``(B, M, d)``.
+            a :class:`DCPModelCache`.
         """
         check_cloud(model, "model", self.k, self._dtype())
         features = self.dgcnn(model * self.coord_scale)
-        return {"net": _NET, "model": model, "features": features,
-                "memory": self.transformer.encode(features),
-                "self_attended": self.transformer.decode_self(features)}
+        return DCPModelCache(model=model, features=features,
+                             memory=self.transformer.encode(features),
+                             self_attended=self.transformer.decode_self(features))
 
     def encode_source(self, source):
-        """``source (B, N, 3)`` -> its coordinate kNN graph ``{"idx": (B, N, k)}``, for every
-        rigidly moved ``X_t`` of the reverse process (``source_graph=``; see
-        :func:`~minireg.nets.common.check_source_graph`)."""
+        """``source (B, N, 3)`` -> its :class:`DCPSourceGraph` (kNN graph, and PPF for PPF inputs),
+        for every rigidly moved ``X_t`` of the reverse process (``source_graph=``)."""
         check_cloud(source, "source", self.k, self._dtype())
-        return {"net": _NET, "idx": knn(source * self.coord_scale, self.k)}
+        idx, ppf = self.dgcnn.graph(source * self.coord_scale)
+        return DCPSourceGraph(idx=idx, ppf=ppf)
 
     def forward(self, source, model, model_features=None, source_graph=None):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
@@ -189,14 +257,16 @@ class DCP(nn.Module):
         check_pair(source, model, self.k, self._dtype())
         if model_features is None:
             model_features = self.encode_model(model)
-        check_model_features(model_features, model, ("features", "memory", "self_attended"), _NET)
-        idx = None if source_graph is None else check_source_graph(source_graph, source, _NET)["idx"]
+        cache = self.check_model_features(model_features, model)
+        idx = ppf = None
+        if source_graph is not None:
+            graph = self.check_source_graph(source_graph, source)
+            idx, ppf = graph.idx, graph.ppf
         tf = self.transformer
-        src = self.dgcnn(source * self.coord_scale, idx)  # (B, N, d)
+        src = self.dgcnn(source * self.coord_scale, idx, ppf)  # (B, N, d)
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
-        src_emb = src + tf.decode_cross(tf.decode_self(src), model_features["memory"])
-        mod_emb = model_features["features"] + tf.decode_cross(
-            model_features["self_attended"], tf.encode(src))
+        src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
+        mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))
         scores = torch.softmax(src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1]),
                                dim=-1)  # (B, N, M), soft correspondences
         return weighted_procrustes(source, scores @ model)

@@ -21,17 +21,17 @@ only the last iteration's transform is returned (RPM-Net's loss also weighs earl
 """
 
 import copy
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from minireg.lie import transform_points
+from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
     check_cloud,
-    check_model_features,
     check_pair,
-    check_source_graph,
     estimate_normals,
     gather,
     knn,
@@ -40,7 +40,24 @@ from minireg.nets.common import (
     weighted_procrustes,
 )
 
-_NET = "RPMNet"
+FEATURES = ("ppf+xyz", "ppf")
+
+
+@dataclass(frozen=True)
+class RPMNetModelCache(ModelCache):
+    """Unit ``features (B, M, F)`` and the annealing net's pooled model half ``pool (B, C)``."""
+
+    features: torch.Tensor
+    pool: torch.Tensor
+
+
+@dataclass(frozen=True)
+class RPMNetSourceGraph(SourceGraph):
+    """kNN ``idx (B, N, k)``, ``ppf (B, N, k, 4)`` and the mask ``far (B, N, k, 1)`` of neighbours
+    beyond the radius (see :meth:`RPMNet._geometry`)."""
+
+    ppf: torch.Tensor
+    far: torch.Tensor
 _LOG_FLOOR = -60.0  # smallest exponent kept in the Sinkhorn kernel (see _SinkhornMatch)
 
 
@@ -124,18 +141,24 @@ def sinkhorn_match(log_alpha, values, n_iters):
 
 
 class PPFFeatures(nn.Module):
-    """Early-fusion features: MLP over ``(xyz, offset, PPF)`` (10 channels), max over ``k``, MLP."""
+    """Early-fusion features: MLP over ``(xyz, offset, PPF)`` (10 channels), max over ``k``, MLP.
 
-    def __init__(self, feat_dim):
+    With ``use_xyz=False`` only the (unsigned) PPF enter (4 channels): rotation-invariant features.
+    """
+
+    def __init__(self, feat_dim, use_xyz=True):
         super().__init__()
         # per edge, no norm; the last ReLU is applied after the max (same result, max(relu) =
         # relu(max)), saving a pass over the widest per-edge tensor
-        self.prepool = mlp([10, feat_dim, feat_dim, 2 * feat_dim], last_act=False, norm=False)
+        self.use_xyz = use_xyz
+        self.prepool = mlp([10 if use_xyz else 4, feat_dim, feat_dim, 2 * feat_dim],
+                           last_act=False, norm=False)
         self.postpool = mlp([2 * feat_dim, 2 * feat_dim, feat_dim, feat_dim], last_act=False)
 
     def forward(self, xyz, offsets, ppf):
         """``xyz (B, N, 3)``, ``offsets (B, N, k, 3)``, ``ppf (B, N, k, 4)`` -> ``(B, N, F)`` unit."""
-        x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1)
+        x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1) \
+            if self.use_xyz else ppf
         pooled = F.relu(self.prepool(x).max(dim=2).values)  # (B, N, 2F)
         return F.normalize(self.postpool(pooled), dim=-1)
 
@@ -166,7 +189,7 @@ class AnnealingNet(nn.Module):
         return beta, alpha
 
 
-class RPMNet(nn.Module):
+class RPMNet(Surrogate):
     """RPM-Net with learned annealing, slack Sinkhorn and weighted SVD, iterated.
 
     Args:
@@ -179,11 +202,19 @@ class RPMNet(nn.Module):
         num_iter_train: inner iterations in training mode (paper: 2).
         num_iter_eval: inner iterations in eval mode (paper: 5).
         coord_scale: factor (1/metres) applied to coordinates before the feature networks.
+        features: ``"ppf+xyz"`` (RPM-Net's early fusion) or ``"ppf"`` (unsigned PPF only: the
+            matching features are rotation-invariant, for poses far from the identity).
     """
 
+    model_cache_type = RPMNetModelCache
+    source_graph_type = RPMNetSourceGraph
+
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
-                 sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0):
+                 sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
+                 features="ppf+xyz"):
         super().__init__()
+        if features not in FEATURES:
+            raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
         self._config = {"k": int(k), "radius": None if radius is None else float(radius),
                         "feat_dim": int(feat_dim),
                         "annealing_channels": [int(c) for c in annealing_channels],
@@ -192,15 +223,28 @@ class RPMNet(nn.Module):
                         "coord_scale": float(coord_scale)}
         if min(self._config["num_iter_train"], self._config["num_iter_eval"]) < 1:
             raise ValueError("'num_iter_train' and 'num_iter_eval' must be >= 1")
+        if features != "ppf+xyz":  # the minireg-synth checkpoints' configs stay as they were
+            self._config["features"] = features
         if self._config["k"] < 3:
             raise ValueError(f"'k' must be >= 3 for PCA normals, got {k}")
         self.k, self.coord_scale = self._config["k"], self._config["coord_scale"]
-        self.features = PPFFeatures(self._config["feat_dim"])
+        self.unsigned = features == "ppf"
+        self.features = PPFFeatures(self._config["feat_dim"], use_xyz=not self.unsigned)
         self.annealing = AnnealingNet(self._config["annealing_channels"])
 
     def config(self):
         """Constructor arguments as JSON types; ``RPMNet(**net.config())`` rebuilds the network."""
         return copy.deepcopy(self._config)
+
+    def reverse_kwargs(self, steps):
+        """Inner iterations per call inside a ``steps``-step reverse process.
+
+        RPM-Net iterates internally (``num_iter_eval`` times at test time). Inside the reverse
+        process, whose steps already iterate, it runs ``num_iter_train`` per step: chosen on the
+        validation render (``bench_ablation.py --split val``; results in
+        ``tests/benchmarks/results/``). A one-step registration keeps ``num_iter_eval``.
+        """
+        return {"num_iter": self._config["num_iter_train"]} if steps > 1 else {}
 
     def _dtype(self):
         return self.features.prepool[0].weight.dtype
@@ -216,21 +260,21 @@ class RPMNet(nn.Module):
         """
         scaled = points * self.coord_scale
         if graph is not None:
-            offsets = gather(scaled, graph["idx"]) - scaled.unsqueeze(2)
-            return offsets.masked_fill(graph["far"], 0.0), graph
+            offsets = gather(scaled, graph.idx) - scaled.unsqueeze(2)
+            return offsets.masked_fill(graph.far, 0.0), graph
         idx = knn(scaled, self.k)
-        offsets, ppf = point_pair_features(scaled, estimate_normals(scaled, idx), idx)
+        offsets, ppf = point_pair_features(scaled, estimate_normals(scaled, idx), idx,
+                                           unsigned=self.unsigned)
         if self._config["radius"] is None:
             far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
         else:
             far = ppf[..., 3:] > self._config["radius"] * self.coord_scale
             offsets, ppf = offsets.masked_fill(far, 0.0), ppf.masked_fill(far, 0.0)
-        return offsets, {"net": _NET, "idx": idx, "ppf": ppf, "far": far}
+        return offsets, RPMNetSourceGraph(idx=idx, ppf=ppf, far=far)
 
     def encode_source(self, source):
         """What a rigid motion of ``source (B, N, 3)`` leaves unchanged, for every ``X_t`` of the
-        reverse process (``source_graph=``): the kNN ``idx``, ``ppf`` and ``far`` of
-        :meth:`_geometry` (see :func:`~minireg.nets.common.check_source_graph`)."""
+        reverse process (``source_graph=``): the :class:`RPMNetSourceGraph` of :meth:`_geometry`."""
         check_cloud(source, "source", self.k, self._dtype())
         return self._geometry(source)[1]
 
@@ -243,14 +287,13 @@ class RPMNet(nn.Module):
         Args:
             model: ``(B, M, 3)`` metres.
         Returns:
-            dict with ``model``, unit ``features`` ``(B, M, F)`` and the annealing net's pooled
-            model half ``pool`` ``(B, C)``.
+            a :class:`RPMNetModelCache`.
         """
         check_cloud(model, "model", self.k, self._dtype())
         scaled = model * self.coord_scale
         offsets, graph = self._geometry(model)
-        return {"net": _NET, "model": model, "features": self.features(scaled, offsets, graph["ppf"]),
-                "pool": self.annealing.pool(scaled, 1)}
+        return RPMNetModelCache(model=model, features=self.features(scaled, offsets, graph.ppf),
+                                pool=self.annealing.pool(scaled, 1))
 
     def forward(self, source, model, model_features=None, num_iter=None, source_graph=None):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
@@ -274,11 +317,11 @@ class RPMNet(nn.Module):
             raise ValueError(f"'num_iter' must be >= 1, got {num_iter}")
         if model_features is None:
             model_features = self.encode_model(model)
-        check_model_features(model_features, model, ("features", "pool"), _NET)
+        model_features = self.check_model_features(model_features, model)
         if source_graph is not None:
-            check_source_graph(source_graph, source, _NET)
+            self.check_source_graph(source_graph, source)
         offsets, graph = self._geometry(source, source_graph)  # once per call: rigid-invariant
-        ppf = graph["ppf"]  # up to the offsets' rotation
+        ppf = graph.ppf  # up to the offsets' rotation
         grad = torch.is_grad_enabled()
         H = None
         for it in range(num_iter):
@@ -297,11 +340,11 @@ class RPMNet(nn.Module):
                 B, N, k, 3)
         scaled = moved * self.coord_scale
         feats = self.features(scaled, moved_offsets, ppf)  # (B, N, F)
-        beta, alpha = self.annealing(self.annealing.pool(scaled, 0), model_features["pool"])
+        beta, alpha = self.annealing(self.annealing.pool(scaled, 0), model_features.pool)
         # -beta (|f - g|^2 - alpha) = 2 beta f.g - beta (2 - alpha) for unit features
         log_alpha = torch.baddbmm((-beta * (2 - alpha))[:, None, None],
                                   (2 * beta)[:, None, None] * feats,
-                                  model_features["features"].transpose(-1, -2))  # (B, N, M)
+                                  model_features.features.transpose(-1, -2))  # (B, N, M)
         values = torch.cat([model, model.new_ones(*model.shape[:2], 1)], dim=-1)  # (B, M, 4)
         matched = sinkhorn_match(log_alpha, values, self._config["sinkhorn_iters"])
         weights = matched[..., 3]  # (B, N), match mass not sent to the slack column

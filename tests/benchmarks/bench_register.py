@@ -21,7 +21,6 @@ import torch
 from timing import alternating, timed
 
 from minireg.diffusion import register
-from minireg.inference import reverse_kwargs
 from minireg.nets import build_surrogate
 from minireg.schedules import cosine_schedule
 
@@ -56,7 +55,7 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
     source = 0.05 * torch.randn(1, n_source, 3, generator=g)
     model = 0.05 * torch.randn(1, n_model, 3, generator=g)
     net.eval()
-    kw = reverse_kwargs(net, 5)  # the surrogate call as the 5-step registration makes it
+    kw = net.reverse_kwargs(5)  # the surrogate call as the 5-step registration makes it
     with torch.inference_mode():  # as register runs them
         feats, graph = net.encode_model(model), net.encode_source(source)
         step = time_s(lambda: net(source, model, model_features=feats), repeats)[0]
@@ -73,7 +72,7 @@ def bench(name, net, repeats, n_source=512, n_model=1024):
         s = cosine_schedule(steps)
         row["register_ms"][steps] = 1e3 * time_s(
             lambda s=s, n=steps: register(net, source, model, s,
-                                          surrogate_kwargs=reverse_kwargs(net, n)), repeats)[0]
+                                          surrogate_kwargs=net.reverse_kwargs(n)), repeats)[0]
     # bookkeeping measured directly: the same 5-step loop around a surrogate that costs nothing
     constant, schedule = ConstantSurrogate(H), cosine_schedule(5)  # built once, as a Registrar does
     bookkeeping, network, share = alternating(

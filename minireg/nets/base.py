@@ -1,0 +1,109 @@
+"""The surrogate contract: what every registration network ``f_theta(X_t, M)`` implements.
+
+A surrogate (paper Eq. 12) maps a moving source ``X_t (B, N, 3)`` and a model ``M (B, M, 3)``
+(metres) to ``(B, 4, 4)`` rigid transforms ``H`` with ``transform_points(H, X_t) ~ M``. Two caches
+let callers skip work that repeats:
+
+* :meth:`Surrogate.encode_model` -> a :class:`ModelCache`: everything that depends on ``M`` alone.
+  The reverse process computes it once per registration; training computes it once per distinct
+  object in a batch and :meth:`ModelCache.select` spreads it over the pairs.
+* :meth:`Surrogate.encode_source` -> a :class:`SourceGraph`: what a rigid motion of ``X`` leaves
+  unchanged (its kNN graph, its point-pair features), valid for every ``X_t = H_t X``.
+
+A new surrogate subclasses :class:`Surrogate`, defines its two cache dataclasses, and is added to
+``minireg.nets.SURROGATES`` (one line).
+"""
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class _Cache:
+    """Tensors with a leading batch dimension; subclasses add their fields."""
+
+    def select(self, index):
+        """The cache of the pairs ``index`` (``(B',)`` int64): every tensor field indexed on dim 0."""
+        return type(self)(**{f.name: _take(getattr(self, f.name), index) for f in fields(self)})
+
+    def batch_size(self):
+        return next(v.shape[0] for f in fields(self) if torch.is_tensor(v := getattr(self, f.name)))
+
+
+def _take(value, index):
+    return value.index_select(0, index) if torch.is_tensor(value) else value
+
+
+@dataclass(frozen=True)
+class ModelCache(_Cache):
+    """What a surrogate computes from the model cloud alone; ``model (B, M, 3)`` is that cloud."""
+
+    model: torch.Tensor
+
+
+@dataclass(frozen=True)
+class SourceGraph(_Cache):
+    """What a rigid motion of the source leaves unchanged; ``idx (B, N, k)`` its kNN graph."""
+
+    idx: torch.Tensor
+
+
+class Surrogate(nn.Module):
+    """Base class of the registration networks (see the module docstring).
+
+    Subclasses set ``model_cache_type`` / ``source_graph_type`` and implement :meth:`encode_model`,
+    :meth:`encode_source`, :meth:`forward` and :meth:`config`.
+    """
+
+    model_cache_type = ModelCache
+    source_graph_type = SourceGraph
+
+    def encode_model(self, model) -> ModelCache:
+        """``model (B, M, 3)`` metres -> its cache. Runs in the caller's grad mode."""
+        raise NotImplementedError
+
+    def encode_source(self, source) -> SourceGraph:
+        """``source (B, N, 3)`` metres -> what every rigidly moved copy of it shares."""
+        raise NotImplementedError
+
+    def forward(self, source, model, model_features=None, source_graph=None):
+        """``(X_t (B, N, 3), M (B, M, 3))`` -> ``(B, 4, 4)``; the caches are optional."""
+        raise NotImplementedError
+
+    def config(self) -> dict:
+        """Constructor arguments as JSON types: ``type(net)(**net.config())`` rebuilds it."""
+        raise NotImplementedError
+
+    def reverse_kwargs(self, steps) -> dict:
+        """Extra options for every call inside a ``steps``-step reverse process (default none)."""
+        return {}
+
+    def check_model_features(self, features, model):
+        """``features`` if it is this network's cache of exactly ``model``; else ``TypeError`` (not
+        its cache type) or ``ValueError`` (another cloud)."""
+        name = type(self).__name__
+        if not isinstance(features, self.model_cache_type):
+            raise TypeError(f"'model_features' must be the {self.model_cache_type.__name__} "
+                             f"returned by {name}.encode_model, got {type(features).__name__}")
+        cached = features.model
+        if cached.shape != model.shape or not torch.equal(cached, model):
+            raise ValueError("'model_features' was computed for a different 'model' cloud "
+                             f"(shape {tuple(cached.shape)} vs {tuple(model.shape)})")
+        return features
+
+    def check_source_graph(self, graph, source):
+        """``graph`` if it is this network's graph of a cloud shaped like ``source``.
+
+        The graph holds what a rigid motion leaves unchanged, so it serves every ``X_t = H_t X``;
+        it cannot tell a moved copy of the cloud from a different cloud of the same shape.
+        """
+        name = type(self).__name__
+        if not isinstance(graph, self.source_graph_type):
+            raise TypeError(f"'source_graph' must be the {self.source_graph_type.__name__} "
+                             f"returned by {name}.encode_source, got {type(graph).__name__}")
+        if tuple(graph.idx.shape[:2]) != tuple(source.shape[:2]):
+            raise ValueError(f"'source_graph' was computed for a cloud of shape "
+                             f"{tuple(graph.idx.shape[:2])} (B, N), not {tuple(source.shape[:2])}")
+        return graph
