@@ -184,6 +184,11 @@ def _check_eval(parser, args):
         if not out.parent.is_dir():
             state = "is a file" if out.parent.exists() else "does not exist"
             parser.error(f"argument --out: folder {out.parent} {state}")
+    if args.bop_results:
+        dest = Path(args.bop_results)
+        folder = dest.parent if dest.suffix == ".csv" else dest
+        if not folder.is_dir():
+            parser.error(f"argument --bop-results: folder {folder} does not exist")
 
 
 # ---- commands ---------------------------------------------------------------------------------
@@ -307,8 +312,25 @@ def cmd_eval(args):
     if args.out:
         result.to_json(args.out)
         print(f"saved per-instance results to {args.out}")
+    if args.bop_results:
+        _write_bop_results(args.bop_results, result, samples, args.dataset)
     print(f"total {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+def _write_bop_results(dest, result, samples, dataset):
+    """One BOP results CSV per method: ``dest`` itself (a ``.csv``, one method) or, in the folder
+    ``dest``, BOP-named files ``METHOD_DATASET-test.csv``."""
+    from .bop_results import bop_filename, bop_rows, write_bop_results
+
+    dest = Path(dest)
+    if dest.suffix == ".csv" and len(result.methods) > 1:
+        raise SystemExit(f"--bop-results {dest}: {len(result.methods)} methods ran; give a "
+                         "folder (one BOP-named file per method) or select one with --methods")
+    for method in result.methods:
+        path = dest if dest.suffix == ".csv" else dest / bop_filename(method, dataset)
+        write_bop_results(path, bop_rows(result, method, samples))
+        print(f"saved BOP results of {method} to {path}")
 
 
 def _paired_line(result, plain, diff):
@@ -394,6 +416,10 @@ def build_parser():
                    help="pairs per call for the learned methods (time per pair = throughput)")
     e.add_argument("--per-object", action="store_true")
     e.add_argument("--out", default=None, help="save per-instance results as JSON")
+    e.add_argument("--bop-results", default=None, metavar="FILE.csv|DIR",
+                   help="write the BOP toolkit's results CSV (eval_bop19_pose.py scores it): "
+                        "FILE.csv for one method, else one METHOD_DATASET-test.csv per method "
+                        "in DIR")
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--update-cards", action="store_true",
                    help="write the shipped checkpoints' test metrics into their cards")

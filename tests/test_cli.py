@@ -3,6 +3,7 @@ import sys
 
 import pytest
 
+from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
 from minireg.inference import CHECKPOINT_DIR, SHIPPED
 
@@ -42,11 +43,14 @@ def test_real_dataset_without_root_says_how_to_get_it(capsys):
 
 @pytest.mark.skipif(not all((CHECKPOINT_DIR / f"{c}.pt").exists() for c in SHIPPED.values()),
                     reason="checkpoints not shipped")
-def test_eval_runs_shipped_checkpoints_on_synth(capsys):
-    assert main(["eval", "--limit", "3", "--no-baselines", "--quiet"]) == 0
+def test_eval_runs_shipped_checkpoints_on_synth(capsys, tmp_path):
+    assert main(["eval", "--limit", "3", "--no-baselines", "--quiet",
+                 "--bop-results", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     for row in SHIPPED:
         assert f"| {row} " in out
+        rows = read_bop_results(tmp_path / bop_filename(row, "synth"))
+        assert len(rows) == 3 and all(r["R"].shape == (3, 3) for r in rows)
     for plain in ("DCP", "RPMNet"):  # each Diff- row against its plain row, on the same pairs
         assert f"Diff-{plain} vs {plain}, 95% paired-bootstrap interval: 5 deg " in out
 
@@ -57,6 +61,14 @@ def test_eval_batch_size_times_learned_methods_per_batch(capsys):
                  "--batch-size", "2"]) == 0
     out = capsys.readouterr().out
     assert "| DCP " in out and "DCP ran 2 pairs per call (throughput)" in out
+
+
+def test_bop_results_file_takes_one_method(tmp_path, capsys):
+    err = _rejected(["eval", "--bop-results", str(tmp_path / "missing" / "r.csv")], capsys)
+    assert "argument --bop-results: folder" in err and "does not exist" in err
+    with pytest.raises(SystemExit, match="2 methods ran; give a folder"):
+        main(["eval", "--limit", "1", "--no-baselines", "--quiet", "--methods", "DCP",
+              "Diff-DCP", "--bop-results", str(tmp_path / "r.csv")])
 
 
 # ---- bad flags: one line naming the flag, exit code 2, before any data or training --------------
