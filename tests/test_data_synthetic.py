@@ -164,3 +164,62 @@ def test_validation_render_differs_from_the_benchmark_only_in_name_and_seed():
     assert replace(val, name=bench.name, seed=bench.seed) == bench
     rng_val = synth.image_rng(val.seed, "test", 1, 0).random(4)
     assert not np.allclose(rng_val, synth.image_rng(bench.seed, "test", 1, 0).random(4))
+
+
+def test_minireg_synth_draws_are_unchanged():
+    """The first image's poses under minireg-synth's layout, as drawn before view spheres and
+    occluders existed (committed results depend on the exact renders)."""
+    rng = synth.image_rng(2023, "test", 1, 0)
+    out = synth.sample_poses(rng, [0.1, 0.15, 0.2, 0.12, 0.08, 0.11], synth.Camera(),
+                             synth.MINIREG_SYNTH.config.layout)
+    assert [k for k, _ in out] == [3, 0, 1, 2, 5]
+    np.testing.assert_allclose(out[0][1][:3, 3], [-0.210186164, -0.1624957635, 1.1854682989],
+                               atol=1e-9)
+    np.testing.assert_allclose(out[4][1][0, :3], [0.896199204, -0.2337597957, -0.3770720683],
+                               atol=1e-9)
+    assert rng.random() == pytest.approx(0.027542040542615553, abs=1e-15)
+
+
+def test_view_sphere_and_occluders_on_primitives(tmp_path):
+    layout = synth.SceneLayout(objects_per_image=(1, 1), min_target_visib=0.7,
+                               view=synth.ViewSphere((10.0, 80.0), (0.5, 0.8)),
+                               occluders=synth.Occluders(probability=1.0, count=(2, 2)))
+    config = synth.SynthConfig(camera=synth.Camera(320, 240, 257.5, 257.5, 160.8, 107.0),
+                               layout=layout)
+    root = synth.make_synthetic_bop(tmp_path, synth.primitive_objects()[:2], {"test": (1, 4)},
+                                    seed=5, config=config)
+    paths = bop.BopPaths.from_root(root)
+    scene = bop.read_scene(paths, "test", 1, need_info=True)
+    n_occluded = 0
+    for im_id, (g,) in scene.gt.items():  # one GT entry per image: occluders have none
+        cam = -g.cam_T_m2c[:3, :3].T @ g.cam_T_m2c[:3, 3]  # camera centre, model frame
+        assert 10.0 <= np.rad2deg(np.arcsin(cam[2] / np.linalg.norm(cam))) <= 80.0
+        assert 0.5 <= np.linalg.norm(cam) <= 0.8
+        depth = _depth(root, "test", 1, im_id)
+        m = bop.read_mask(paths.mask("test", 1, im_id, 0, visib=False))
+        n_occluded += bool(((depth > 0) & ~m).any())
+        assert not paths.mask("test", 1, im_id, 1).exists()
+    assert n_occluded >= 2
+
+
+def test_object_ids_and_model_copy_reject_bad_objects(tmp_path):
+    box, cyl = synth.primitive_objects()[:2]
+    assert synth.object_ids([box, cyl]) == [1, 2]
+    with pytest.raises(ValueError, match=r"\['cylinder'\] have no obj_id"):
+        synth.object_ids([replace(box, obj_id=4), cyl])
+    with pytest.raises(ValueError, match="duplicate object ids"):
+        synth.object_ids([replace(box, obj_id=4), replace(cyl, obj_id=4)])
+    with pytest.raises(ValueError, match=r"\['cylinder'\] have no BOP source"):
+        synth.copy_models(tmp_path, [replace(box, obj_id=1, source=tmp_path / "a/obj_000001.ply"),
+                                     cyl])
+    with pytest.raises(ValueError, match="several models folders"):
+        synth.copy_models(tmp_path, [replace(box, obj_id=1, source=tmp_path / "a/obj_000001.ply"),
+                                     replace(cyl, obj_id=2, source=tmp_path / "b/obj_000002.ply")])
+    with pytest.raises(ValueError, match="obj_000002.ply.*not named after"):
+        synth.copy_models(tmp_path, [replace(cyl, obj_id=7, source=tmp_path / "obj_000002.ply")])
+    src = tmp_path / "src" / "models"
+    synth.write_models(src.parent, [box, cyl])  # re-exported primitives: a BOP models folder
+    synth.write_models(tmp_path / "dst", [replace(cyl, obj_id=2, source=src / "obj_000002.ply")])
+    for name in ("obj_000002.ply", "models_info.json"):
+        assert (tmp_path / "dst/models" / name).read_bytes() == (src / name).read_bytes()
+    assert not (tmp_path / "dst/models/obj_000001.ply").exists()

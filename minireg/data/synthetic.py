@@ -8,6 +8,12 @@ would give, and the lone renders give the full silhouettes (``mask/``) for ``vis
 Depth gets sensor effects: Gaussian noise with ``sigma(z) = sigma_at_half_m * (z / 0.5 m)^2``,
 missing pixels at grazing angles, quantisation to ``depth_scale`` mm in a uint16 PNG.
 Everything is drawn from a per-image ``numpy.random.default_rng([seed, split, scene, image])``.
+
+Beyond the default layout (:class:`SceneLayout`): a :class:`ViewSphere` draws each object's pose
+from camera directions on a band of elevations in its model frame (the pose statistics of real BOP
+test sets), and :class:`Occluders` adds un-annotated distractor boxes and cylinders between the
+camera and the targets. Objects loaded from a BOP models folder (:mod:`.models`) keep their ids,
+and :func:`write_models` copies their original files.
 """
 
 import json
@@ -55,13 +61,54 @@ class DepthNoise:
 
 
 @dataclass(frozen=True)
+class ViewSphere:
+    """Object poses seen from a band of the view sphere, in the object's BOP model frame.
+
+    Convention: the model frame's x-y plane is the object's horizontal plane, z points up. The
+    camera direction ``d`` (unit vector from the model origin to the camera centre, model frame)
+    has elevation ``asin(d_z)`` above that plane and azimuth ``atan2(d_y, d_x)``; it is drawn
+    area-uniformly on the band ``elevation_deg = (lo, hi)`` (``sin(elev)`` uniform) and over every
+    azimuth. The model origin sits at a distance uniform in ``distance_m`` (metres, along the ray
+    through its image position). ``roll``: a rotation about the viewing axis uniform in
+    ``[0, 2 pi)``; ``False`` keeps the model's z axis pointing up in the image. ``in_view``: the
+    fraction of the object's projected bounding radius (``|extents| / 2``) kept inside the image
+    when placing its origin (objects stay mostly in view; where the image is too small, centred).
+    """
+
+    elevation_deg: tuple = (-25.0, 90.0)
+    distance_m: tuple = (0.6, 2.0)
+    roll: bool = True
+    in_view: float = 0.7
+
+
+@dataclass(frozen=True)
+class Occluders:
+    """Un-annotated distractors: on a fraction ``probability`` of the images, ``count`` (inclusive)
+    boxes or cylinders with dimensions uniform in ``size_m`` (box edges; cylinder diameter and
+    height), Haar-random rotations, between the camera (at least ``near_m`` away) and a random
+    target, clear of every object's bounding sphere, aimed off the target's centre by 0.2-0.8 of
+    the offset at which the two bounding spheres would stop overlapping in the image (so they hide
+    a part of it, or none).
+    They appear in depth but get no ground-truth entry and no mask; they lower the targets'
+    ``visib_fract`` where they hide them."""
+
+    probability: float = 0.3
+    count: tuple = (1, 2)
+    size_m: tuple = (0.05, 0.15)
+    near_m: float = 0.25
+
+
+@dataclass(frozen=True)
 class SceneLayout:
     """How objects are placed: ``z_range`` metres (object centres), object count per image
     (inclusive), image-plane spread (pixels) around a random cluster centre, minimum centre
     distance as a fraction of the two bounding radii, and the visible fraction a test target needs.
     ``max_rotation_deg``: ``None`` draws Haar-uniform object rotations; a number limits the angle
     of ``cam_R_m2c`` (uniform axis, angle uniform in ``[0, max]``), the protocol of the DCP and
-    RPMNet benchmarks (rotations up to 45 degrees)."""
+    RPMNet benchmarks (rotations up to 45 degrees).
+    ``view``: a :class:`ViewSphere` instead draws each object's distance and rotation from camera
+    directions in its model frame (``z_range`` and ``max_rotation_deg`` are then unused).
+    ``occluders``: optional :class:`Occluders` (un-annotated distractors)."""
 
     z_range: tuple = (0.4, 1.2)
     objects_per_image: tuple = (3, 5)
@@ -69,6 +116,8 @@ class SceneLayout:
     min_separation: float = 0.8
     min_target_visib: float = 0.1
     max_rotation_deg: float | None = None
+    view: ViewSphere | None = None
+    occluders: Occluders | None = None
 
 
 @dataclass(frozen=True)
@@ -80,13 +129,17 @@ class SynthConfig:
 
 @dataclass(frozen=True)
 class SynthObject:
-    """A mesh in metres, centred on its bounding-box centre, with BOP symmetry annotations
-    (``symmetries_discrete``: 4x4 row-major lists, mm; ``symmetries_continuous``: axis/offset)."""
+    """A mesh in metres with BOP symmetry annotations (``symmetries_discrete``: 4x4 row-major
+    lists, mm; ``symmetries_continuous``: axis/offset). Primitives and YCB meshes are centred on
+    their bounding-box centre and get ids 1, 2, ... in order; a BOP model (``obj_id`` and its PLY
+    ``source`` set, see :func:`minireg.data.models.load_bop_objects`) stays in its BOP frame."""
 
     name: str
     mesh: trimesh.Trimesh
     symmetries_discrete: tuple = ()
     symmetries_continuous: tuple = ()
+    obj_id: int | None = None
+    source: Path | None = None
 
 
 def _centred(mesh):
@@ -127,8 +180,45 @@ def ycb_objects(names):
             for n in names]
 
 
+def object_ids(objects):
+    """BOP ids of ``objects``: their ``obj_id`` when every one has it, else 1, 2, ... in order."""
+    given = [o.obj_id for o in objects]
+    if all(i is None for i in given):
+        return list(range(1, len(objects) + 1))
+    if missing := [o.name for o in objects if o.obj_id is None]:
+        raise ValueError(f"objects {missing} have no obj_id while others have one")
+    if len(set(given)) != len(given):
+        raise ValueError(f"duplicate object ids {sorted(given)}")
+    return given
+
+
+def copy_models(root, objects):
+    """Copy BOP models byte-identically: each object's ``source`` PLY and the ``models_info.json``
+    beside it into ``root/models``, keeping their ids (what a BOP ``models.zip`` unpacks)."""
+    if missing := [o.name for o in objects if o.source is None or o.obj_id is None]:
+        raise ValueError(f"objects {missing} have no BOP source file or obj_id to copy")
+    wrong = [str(o.source) for o in objects if Path(o.source).name != f"obj_{o.obj_id:06d}.ply"]
+    if wrong:
+        raise ValueError(f"model files {wrong} are not named after their objects' ids")
+    folders = {Path(o.source).parent for o in objects}
+    if len(folders) != 1:
+        raise ValueError(f"objects come from several models folders {sorted(map(str, folders))}; "
+                         "one dataset has one models_info.json")
+    models = Path(root) / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    for src in [folders.pop() / "models_info.json"] + [Path(o.source) for o in objects]:
+        if not (models / src.name).exists() or not (models / src.name).samefile(src):
+            shutil.copyfile(src, models / src.name)
+
+
 def write_models(root, objects):
-    """Write ``models/obj_{id:06d}.ply`` (mm) and ``models_info.json``; ids are 1, 2, ... in order."""
+    """Write ``models/obj_{id:06d}.ply`` (mm) and ``models_info.json``; ids are 1, 2, ... in order.
+
+    BOP models (objects with a ``source`` PLY) are instead copied unchanged with their own ids and
+    ``models_info.json`` (:func:`copy_models`)."""
+    if any(o.source is not None for o in objects):
+        copy_models(root, objects)
+        return
     models = Path(root) / "models"
     models.mkdir(parents=True, exist_ok=True)
     info = {}
@@ -161,27 +251,120 @@ def _random_rotation(rng, max_angle_deg=None):
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def sample_poses(rng, radii, camera, layout):
-    """Draw one image's objects: ``[(index into radii, cam_T_m2c (4, 4) metres), ...]``."""
+def _rotation_between(a, b):
+    """The smallest rotation (3, 3) taking unit vector ``a`` to unit vector ``b`` (not opposite)."""
+    v, c = np.cross(a, b), float(np.dot(a, b))
+    V = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + V + V @ V / (1.0 + c)
+
+
+def view_rotation(rng, view, ray):
+    """``cam_R_m2c`` (3, 3) for a camera seeing the model origin along the unit camera-frame
+    ``ray``, from a direction drawn on ``view``'s band (see :class:`ViewSphere`).
+
+    The camera direction ``d`` (model frame) satisfies ``R d = -ray``, so the camera centre is at
+    ``distance * d`` in the model frame when ``t = distance * ray``.
+    """
+    s = rng.uniform(*np.sin(np.deg2rad(view.elevation_deg)))  # area-uniform: sin(elev) uniform
+    azimuth = rng.uniform(0.0, 2 * np.pi)
+    roll = rng.uniform(0.0, 2 * np.pi) if view.roll else 0.0
+    c = np.sqrt(max(0.0, 1.0 - s * s))
+    forward = -np.array([c * np.cos(azimuth), c * np.sin(azimuth), s])  # camera z, model frame
+    up = np.array([0.0, 0.0, 1.0]) if c > 1e-6 else np.array([1.0, 0.0, 0.0])
+    down = -(up - up.dot(forward) * forward)  # camera y: the model's up points up in the image
+    down /= np.linalg.norm(down)
+    R_look = np.stack([np.cross(down, forward), down, forward])  # rows: camera x, y, z
+    cr, sr = np.cos(roll), np.sin(roll)
+    R_roll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    return _rotation_between(np.array([0.0, 0.0, 1.0]), ray) @ R_roll @ R_look
+
+
+def _in_view(uv, radius, dist, camera, view):
+    """Clip an image position so that ``view.in_view`` of the projected radius stays inside."""
+    W, H = camera.width, camera.height
+    m = view.in_view * radius / dist * np.array([camera.fx, camera.fy])
+    m = np.minimum(m, [W / 2, H / 2])
+    return np.clip(uv, m, [W - m[0], H - m[1]])
+
+
+def sample_poses(rng, radii, camera, layout, pool=None):
+    """Draw one image's objects: ``[(index into radii, cam_T_m2c (4, 4) metres), ...]``.
+
+    ``pool``: optional indices the image's objects are drawn from (default: all of ``radii``).
+    """
     lo, hi = layout.objects_per_image
-    n = int(min(rng.integers(lo, hi + 1), len(radii)))
-    chosen = rng.choice(len(radii), size=n, replace=False)
+    candidates = np.arange(len(radii)) if pool is None else np.asarray(pool)
+    n = int(min(rng.integers(lo, hi + 1), len(candidates)))
+    chosen = rng.choice(len(candidates), size=n, replace=False)
+    if pool is not None:
+        chosen = candidates[chosen]
     W, H = camera.width, camera.height
     centre = rng.uniform([0.3 * W, 0.3 * H], [0.7 * W, 0.7 * H])
     Kinv = np.linalg.inv(camera.K())
+    view = layout.view
     out, placed = [], []
     for k in chosen:
         for _ in range(50):  # rejection sampling against heavy interpenetration
             uv = np.clip(centre + layout.spread_px * rng.standard_normal(2),
                          [0.1 * W, 0.1 * H], [0.9 * W, 0.9 * H])
-            t = rng.uniform(*layout.z_range) * (Kinv @ [uv[0], uv[1], 1.0])
+            if view is None:
+                t = rng.uniform(*layout.z_range) * (Kinv @ [uv[0], uv[1], 1.0])
+            else:
+                dist = rng.uniform(*view.distance_m)
+                uv = _in_view(uv, radii[k], dist, camera, view)
+                ray = Kinv @ [uv[0], uv[1], 1.0]
+                t = dist * ray / np.linalg.norm(ray)
             if all(np.linalg.norm(t - tj) >= layout.min_separation * (radii[k] + rj)
                    for tj, rj in placed):
                 break
         T = np.eye(4)
-        T[:3, :3], T[:3, 3] = _random_rotation(rng, layout.max_rotation_deg), t
+        if view is None:
+            T[:3, :3] = _random_rotation(rng, layout.max_rotation_deg)
+        else:
+            T[:3, :3] = view_rotation(rng, view, t / np.linalg.norm(t))
+        T[:3, 3] = t
         placed.append((t, radii[k]))
         out.append((int(k), T))
+    return out
+
+
+def _occluder_mesh(rng, size_m):
+    a, b, c = rng.uniform(*size_m, size=3)
+    if rng.random() < 0.5:
+        return trimesh.creation.box(extents=(a, b, c))
+    return trimesh.creation.cylinder(radius=a / 2, height=b, sections=32)
+
+
+def sample_occluders(rng, placements, radii, occluders):
+    """Draw an image's distractors (see :class:`Occluders`): ``[(mesh metres, T (4, 4)), ...]``.
+
+    Args:
+        placements: the image's targets ``[(index into radii, cam_T_m2c), ...]``.
+        radii: bounding radius (metres) per object index.
+    """
+    if occluders is None or not placements or rng.random() >= occluders.probability:
+        return []
+    spheres = [(T[:3, 3], radii[k]) for k, T in placements]
+    out = []
+    for _ in range(int(rng.integers(occluders.count[0], occluders.count[1] + 1))):
+        mesh = _occluder_mesh(rng, occluders.size_m)
+        r_occ = float(np.linalg.norm(mesh.extents)) / 2
+        k, T = placements[int(rng.integers(len(placements)))]
+        t = T[:3, 3]
+        dist, r_k = float(np.linalg.norm(t)), radii[k]
+        for _ in range(10):  # rejection sampling: clear of every object, in front of the target
+            e1 = np.cross(t, rng.standard_normal(3))
+            e1 /= np.linalg.norm(e1)
+            s = rng.uniform(max(occluders.near_m, 0.4 * dist), dist)
+            reach = r_k + r_occ * dist / s  # centre offsets (at the target) where they overlap
+            aim = t + reach * rng.uniform(0.2, 0.8) * e1  # off-centre: hides a part, or none
+            c = s * aim / np.linalg.norm(aim)
+            if all(np.linalg.norm(c - tj) >= rj + r_occ for tj, rj in spheres):
+                T_occ = np.eye(4)
+                T_occ[:3, :3], T_occ[:3, 3] = _random_rotation(rng), c
+                spheres.append((c, r_occ))
+                out.append((mesh, T_occ))
+                break
     return out
 
 
@@ -270,11 +453,14 @@ def image_rng(seed, split, scene_id, im_id):
     return np.random.default_rng([seed, zlib.crc32(split.encode()), scene_id, im_id])
 
 
-def write_split(root, split, objects, n_scenes, n_images, seed=0, config=None, progress=False):
+def write_split(root, split, objects, n_scenes, n_images, seed=0, config=None, progress=False,
+                scene_objects=None):
     """Render ``n_scenes x n_images`` images of ``objects`` into ``root/split`` (BOP layout).
 
     The split is written into a temporary folder and renamed when complete (an existing one is
-    replaced). Returns the test targets (every instance with ``visib_fract >= min_target_visib``).
+    replaced). ``scene_objects``: optional ``{scene_id: [object indices]}`` that scene's images
+    draw from (TUD-L's one object per scene). Object ids are :func:`object_ids`. Returns the test
+    targets (every instance with ``visib_fract >= min_target_visib``); occluders are no instance.
     """
     config = config or SynthConfig()
     cam, layout = config.camera, config.layout
@@ -287,23 +473,29 @@ def write_split(root, split, objects, n_scenes, n_images, seed=0, config=None, p
         shutil.rmtree(paths.root)
     meshes = [o.mesh for o in objects]
     radii = [float(np.linalg.norm(m.extents)) / 2 for m in meshes]
+    ids = object_ids(objects)
     K = cam.K().reshape(-1).tolist()
     targets = []
     bar = tqdm(total=n_scenes * n_images, desc=f"render {split}", disable=not progress)
     for scene_id in range(1, n_scenes + 1):
         scene_gt, scene_cam, scene_info = {}, {}, {}
+        pool = None if scene_objects is None else scene_objects[scene_id]
         for im_id in range(n_images):
             rng = image_rng(seed, split, scene_id, im_id)
-            placements = sample_poses(rng, radii, cam, layout)
-            depth, masks, masks_visib, infos = render_image(meshes, placements, config, rng)
+            placements = sample_poses(rng, radii, cam, layout, pool)
+            extra = sample_occluders(rng, placements, radii, layout.occluders)
+            depth, masks, masks_visib, infos = render_image(
+                meshes + [m for m, _ in extra], placements
+                + [(len(meshes) + i, T) for i, (_, T) in enumerate(extra)], config, rng)
+            masks, masks_visib, infos = (x[:len(placements)] for x in (masks, masks_visib, infos))
             bop.write_depth(paths.depth(".", scene_id, im_id), depth)
             for inst_id, (m, mv) in enumerate(zip(masks, masks_visib)):
                 bop.write_mask(paths.mask(".", scene_id, im_id, inst_id, visib=False), m)
                 bop.write_mask(paths.mask(".", scene_id, im_id, inst_id), mv)
-            scene_gt[im_id] = [{**bop.pose_to_bop(T), "obj_id": k + 1} for k, T in placements]
+            scene_gt[im_id] = [{**bop.pose_to_bop(T), "obj_id": ids[k]} for k, T in placements]
             scene_cam[im_id] = {"cam_K": K, "depth_scale": config.noise.depth_scale}
             scene_info[im_id] = infos
-            targets += [{"im_id": im_id, "inst_count": 1, "obj_id": k + 1, "scene_id": scene_id}
+            targets += [{"im_id": im_id, "inst_count": 1, "obj_id": ids[k], "scene_id": scene_id}
                         for (k, _), info in zip(placements, infos)
                         if info["visib_fract"] >= layout.min_target_visib]
             bar.update()
@@ -330,7 +522,8 @@ def make_synthetic_bop(root, objects, splits, seed=0, config=None, progress=Fals
 
     Args:
         root: dataset folder (created).
-        objects: list of :class:`SynthObject` (object ids 1, 2, ... in this order).
+        objects: list of :class:`SynthObject` (object ids 1, 2, ... in this order, or the BOP ids
+            of objects loaded from a models folder, whose files are copied unchanged).
         splits: ``{split name: (n_scenes, n_images_per_scene)}``; the split named ``"test"`` also
             gets ``test_targets_bop19.json``.
         seed: base seed; images are fully determined by ``(seed, split, scene, image)``.
@@ -376,6 +569,21 @@ MINIREG_SYNTH = SynthBenchmark(config=SynthConfig(layout=SceneLayout(max_rotatio
 MINIREG_SYNTH_VAL = replace(MINIREG_SYNTH, name="minireg-synth-val", seed=MINIREG_SYNTH.seed + 1)
 
 
+#: ``SceneLayout`` fields added after minireg-synth stamps were first written; left at ``None`` they
+#: are omitted from stamps, so those stamps still match (and nothing is rendered again).
+_LATER_FIELDS = ("view", "occluders")
+
+
+def config_meta(obj):
+    """``asdict(obj)`` as plain JSON values, for stamp files; keys of :data:`_LATER_FIELDS`
+    holding ``None`` are left out."""
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if not (k in _LATER_FIELDS and v is None)}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+    return strip(json.loads(json.dumps(asdict(obj))))
+
+
 def _split_dir(split):
     if split in ("test", "train", TRAIN_SPLIT):
         return "test" if split == "test" else TRAIN_SPLIT
@@ -405,7 +613,7 @@ def ensure_minireg_synth(split="test", root=None, progress=True, benchmark=MINIR
     sdir = _split_dir(split)
     root = Path(root).expanduser().resolve() if root else data_dir() / benchmark.name
     stamp = root / f"{sdir}.minireg.json"  # written last: the split is complete
-    meta = {"benchmark": json.loads(json.dumps(asdict(benchmark))), "split": sdir}
+    meta = {"benchmark": config_meta(benchmark), "split": sdir}
     if stamp.exists() and json.loads(stamp.read_text())["benchmark"] == meta["benchmark"]:
         return root
     objects, source = _benchmark_objects(benchmark)
