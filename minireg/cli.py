@@ -15,7 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-TRAIN_SPLITS = {"tudl": "train_real", "lm": "train_pbr", "lmo": "train_pbr", "synth": "train"}
+#: ``train --data NAME``: the project's renders of a dataset's objects (no download needed).
+RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
 
 
 # ---- argparse value types: each raises ArgumentTypeError saying what is allowed ---------------
@@ -131,13 +132,15 @@ def _check_export(parser, export):
 
 def _check_train(parser, args):
     """``train`` flags that need each other or the file system."""
-    if args.data == "synth":
-        if args.split not in (None, "train", "test"):
-            parser.error(f"argument --split: minireg-synth has 'train' and 'test', "
-                         f"got {args.split!r}")
+    if args.data in RENDERS:
+        if args.split not in (None, "train", "val", "test"):
+            parser.error(f"argument --split: the render {args.data} has 'train', 'val' and "
+                         f"'test', got {args.split!r}")
     else:
         _check_root(parser, "--data", args.data)
     _check_points(parser, args)
+    if args.match_weight and args.model != "dcp":
+        parser.error("argument --match-weight: only DCP returns its soft correspondences")
     if args.net_kwargs:
         _check_net_kwargs(parser, args.model, args.net_kwargs)
     problem = _folder_problem(Path(args.out))
@@ -163,16 +166,32 @@ def _check_methods(parser, names, no_baselines):
                      "can not run with --no-baselines")
 
 
+def _check_models(parser, dataset):
+    """A render needs the dataset's object models (``MINIREG_BOP_MODELS`` or a download)."""
+    from .data.models import bop_models_dir
+
+    try:
+        bop_models_dir(dataset)
+    except FileNotFoundError as e:
+        parser.error(f"argument --root: without --root, --dataset {dataset} renders its test "
+                     f"split from the object models, and {e}")
+
+
 def _check_eval(parser, args):
     """``eval`` flags that need each other or the file system."""
+    from .data.datasets import get_dataset
+
+    entry = get_dataset(args.dataset)
     if args.dataset == "synth":
         if args.root is not None:
             parser.error("argument --root: only for --dataset tudl/lm/lmo (minireg-synth is "
                          "generated into the data directory)")
     elif args.root is None:
-        parser.error(f"argument --root: --dataset {args.dataset} needs --root DIR (the BOP "
-                     f"dataset folder); download it with data_scripts/download_bop.py "
-                     f"--dataset {args.dataset}")
+        if entry.render is None:
+            parser.error(f"argument --root: --dataset {args.dataset} needs --root DIR (the BOP "
+                         f"dataset folder); download it with data_scripts/download_bop.py "
+                         f"--dataset {args.dataset}")
+        _check_models(parser, args.dataset)
     else:
         _check_root(parser, "--root", args.root)
     if args.methods:
@@ -194,26 +213,23 @@ def _check_eval(parser, args):
 # ---- commands ---------------------------------------------------------------------------------
 
 def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
-    """Pairs for ``dataset`` (``synth`` or a BOP dataset under ``root``, the value of ``flag``).
+    """Pairs of ``split`` of ``dataset`` (a :data:`~minireg.data.datasets.DATASETS` name): from the
+    BOP folder ``root`` (the value of ``flag``), or from the dataset's render when ``root`` is None.
 
     Exits with one line when the BOP files are unreadable, or when every pair was skipped (after
     printing the :class:`~minireg.data.pairs.PairReport` that says why, to stderr).
     """
-    if dataset == "synth":
-        from .data.synthetic import load_minireg_synth
+    from .data.bop import BopFormatError
+    from .data.datasets import get_dataset
 
-        pairs = load_minireg_synth(split="test" if split == "test" else "train")
-        where = f"minireg-synth split {split}"
-    else:
-        from .data.bop import BopFormatError
-        from .data.pairs import build_pairs
-
-        targets = "test_targets_bop19.json" if split == "test" else None
-        try:
-            pairs = build_pairs(root, split=split, targets=targets, seed=seed)
-        except BopFormatError as e:
-            raise SystemExit(f"minireg: error: {flag} {root}: {e}") from None
-        where = f"{flag} {root} split {split}"
+    entry = get_dataset(dataset)
+    kwargs = {} if root is None else {"seed": seed}
+    try:
+        pairs = entry.pairs(split, root, **kwargs)
+    except BopFormatError as e:
+        raise SystemExit(f"minireg: error: {flag} {root}: {e}") from None
+    folder = entry.real_train_split if split == "train" and root else split
+    where = f"{flag} {root} split {folder}" if root else f"{entry.title(False)} split {split}"
     if not pairs.samples:
         print(pairs.report, file=sys.stderr)
         raise SystemExit(f"minireg: error: no usable pairs in {where}: every instance was "
@@ -234,11 +250,15 @@ def cmd_train(args):
                                 inference_steps=args.inference_steps)
     config = TrainConfig(model=args.model, mode=args.mode, epochs=args.epochs,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes)
-    split = args.split or TRAIN_SPLITS.get(args.data if args.data == "synth" else args.dataset)
-    samples, _ = _samples("synth" if args.data == "synth" else args.dataset,
-                          None if args.data == "synth" else args.data, split, args.limit,
-                          args.seed, flag="--data")
+                         diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes,
+                         share_models=args.share_models,
+                         checkpoint_minutes=args.checkpoint_minutes,
+                         match_weight=args.match_weight)
+    render = args.data in RENDERS
+    dataset = RENDERS[args.data] if render else args.dataset
+    split = args.split or "train"
+    samples, _ = _samples(dataset, None if render else args.data, split, args.limit, args.seed,
+                          flag="--data")
     from .data.dataset import Augment, PairDataset
 
     dataset = PairDataset(samples, n_source=args.n_source, n_model=args.n_model,
@@ -273,11 +293,13 @@ def _export(args, net, config, log, samples, split):
 
 
 def cmd_eval(args):
+    from .data.datasets import get_dataset
     from .evaluate import evaluate, table
     from .inference import shipped_methods
 
+    entry = get_dataset(args.dataset)
     samples, _ = _samples(args.dataset, args.root, "test", args.limit)
-    methods, missing = shipped_methods(args.methods)
+    methods, missing = shipped_methods(args.methods, folder=entry.checkpoints)
     if missing:
         print(f"note: no shipped checkpoint for {', '.join(missing)}")
     if not args.no_baselines:
@@ -292,8 +314,7 @@ def cmd_eval(args):
                         if not args.methods or k in args.methods})
     if not methods:
         raise SystemExit("nothing to evaluate: no checkpoints and no baselines")
-    label = {"synth": "minireg-synth", "tudl": "TUD-L", "lm": "LINEMOD", "lmo": "Occluded-LINEMOD"}
-    name = label[args.dataset]
+    name = entry.title(real=args.root is not None)
     print(f"evaluating {len(methods)} methods on {len(samples)} {name} test pairs")
     t0 = time.perf_counter()
     result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
@@ -308,7 +329,7 @@ def cmd_eval(args):
     if args.per_object:
         print(table({name: result}, per_object=True))
     if args.update_cards:
-        _update_cards(result, name, len(samples))
+        _update_cards(result, name, len(samples), entry.checkpoints)
     if args.out:
         result.to_json(args.out)
         print(f"saved per-instance results to {args.out}")
@@ -343,14 +364,14 @@ def _paired_line(result, plain, diff):
     return f"{diff} vs {plain}, 95% paired-bootstrap interval: " + ", ".join(parts)
 
 
-def _update_cards(result, dataset, n_pairs):
+def _update_cards(result, dataset, n_pairs, folder=""):
     """Write each shipped checkpoint's test metrics into its JSON card."""
     from .inference import CHECKPOINT_DIR, SHIPPED
 
     for row, ckpt in SHIPPED.items():
         if row not in result.methods:
             continue
-        path = CHECKPOINT_DIR / f"{ckpt}.json"
+        path = CHECKPOINT_DIR / folder / f"{ckpt}.json"
         card = json.loads(path.read_text())
         s = result.summary(row)
         card["test_metrics"] = {"dataset": dataset, "split": "test", "pairs": n_pairs,
@@ -375,7 +396,8 @@ def build_parser():
     t.add_argument("--model", choices=["dcp", "rpmnet"], default="dcp")
     t.add_argument("--mode", choices=["plain", "diffaug", "diffusion"], default="diffusion")
     t.add_argument("--data", default="synth",
-                   help="'synth' (minireg-synth) or a BOP dataset folder (with --dataset)")
+                   help="'synth' (minireg-synth), 'tudl-synth' / 'lmo-synth' (renders of the "
+                        "benchmarks' objects) or a real BOP dataset folder (with --dataset)")
     t.add_argument("--dataset", choices=["tudl", "lm", "lmo"], default="tudl",
                    help="which BOP dataset --data points at (chooses the training split)")
     t.add_argument("--split", default=None, help="override the training split folder")
@@ -399,6 +421,12 @@ def build_parser():
     t.add_argument("--n-model", type=positive_int, default=None,
                    help="model points per training pair")
     t.add_argument("--no-augment", action="store_true")
+    t.add_argument("--share-models", action="store_true",
+                   help="encode each object's model cloud once per batch (same gradients, faster)")
+    t.add_argument("--checkpoint-minutes", type=positive_float, default=None,
+                   help="also save last.pt every this many minutes inside an epoch (--resume)")
+    t.add_argument("--match-weight", type=non_negative_float, default=0.0,
+                   help="weight of the auxiliary correspondence loss beside Eq. 13 (DCP)")
     t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
     t.add_argument("--resume", action="store_true")
     t.add_argument("--export", default=None,

@@ -228,17 +228,22 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
     return net.to(device).eval(), diffusion, _read_card(path.with_suffix(".json"))
 
 
-def shipped_methods(names=None, steps=None):
+def shipped_methods(names=None, steps=None, folder=""):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
     ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
     plain rows make one network call. Each uses the points of :func:`card_points`. Missing
     checkpoints are skipped and listed in the returned ``missing`` list.
+
+    Args:
+        folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
+            :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
     """
     methods, missing = {}, []
-    for row, ckpt in SHIPPED.items():
+    for row, stem in SHIPPED.items():
         if names and row not in names:
             continue
+        ckpt = f"{folder}/{stem}" if folder else stem
         if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
             missing.append(row)
             continue

@@ -38,3 +38,27 @@ def denoising_matching_loss(H_pred, H0, Ht, t, schedule):
     target = lambda0 * se3_log(H0) + lambda1 * log_Ht
     mean = lambda0 * se3_log(H_pred @ Ht) + lambda1 * log_Ht  # Log(mu_theta), Eq. 12
     return (target - mean).abs().sum(-1).mean()
+
+
+def correspondence_loss(log_matches, H_true, source, model, radius):
+    """Cross-entropy of soft correspondences against the true nearest model points.
+
+    For each source point ``x_i`` the true partner is the model point nearest to ``H_true x_i``;
+    points with no model point within ``radius`` (occluders, noise, the model's sampling) are left
+    out. Not in the paper: an auxiliary term that supervises every match, not only the pose the
+    matches produce (which Eq. 13 sees through the Procrustes solve).
+
+    Args:
+        log_matches: ``(B, N, M)`` log-probabilities over the model points per source point.
+        H_true: ``(B, 4, 4)`` target ``H_{t->0}``.
+        source: ``(B, N, 3)`` the moved source ``X_t`` (metres).
+        model: ``(B, M, 3)`` metres.
+        radius: metres.
+    Returns:
+        scalar loss (nats per matched point; 0 when nothing matches).
+    """
+    with torch.no_grad():
+        dist, nearest = torch.cdist(transform_points(H_true, source), model).min(dim=-1)
+        valid = dist < radius  # (B, N)
+    picked = log_matches.gather(-1, nearest.unsqueeze(-1)).squeeze(-1)  # (B, N)
+    return -(picked * valid).sum() / valid.sum().clamp(min=1)

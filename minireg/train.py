@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from .diffusion import DiffusionConfig, q_sample
 from .lie import se3_inverse, transform_points
-from .losses import surrogate_l1_loss
+from .losses import correspondence_loss, surrogate_l1_loss
 from .nets import build_surrogate
 
 MODES = ("plain", "diffaug", "diffusion")
@@ -55,6 +55,10 @@ class TrainConfig:
     #: session that ends) resumes where it was; each epoch's order is then drawn from
     #: ``(seed, epoch)``, so a resumed epoch skips exactly the batches it had done.
     checkpoint_minutes: float | None = None
+    #: Weight of :func:`~minireg.losses.correspondence_loss` beside Eq. 13 (0: the paper's loss
+    #: alone), and its radius in metres. Needs a surrogate whose forward takes ``return_matches``.
+    match_weight: float = 0.0
+    match_radius: float = 0.02
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -81,12 +85,22 @@ def distinct_models(batch):
     return batch["model"][first], index
 
 
-def _predict(net, model, batch, X_t, share):
+def _predict(net, model, batch, X_t, share, **kwargs):
     """The surrogate's ``H_{t->0}`` for the batch; with ``share``, one model encoding per object."""
     if not share:
-        return model(X_t, batch["model"])
+        return model(X_t, batch["model"], **kwargs)
     models, index = distinct_models(batch)
-    return net(X_t, models[index], model_features=net.encode_model(models).select(index))
+    return net(X_t, models[index], model_features=net.encode_model(models).select(index),
+               **kwargs)
+
+
+def _loss(net, model, batch, X_t, target, config, share):
+    """Eq. 13, plus ``match_weight`` times the correspondence loss if asked for."""
+    if not config.match_weight:
+        return surrogate_l1_loss(_predict(net, model, batch, X_t, share), target, X_t)
+    H, log_matches = _predict(net, model, batch, X_t, share, return_matches=True)
+    return surrogate_l1_loss(H, target, X_t) + config.match_weight * correspondence_loss(
+        log_matches, target, X_t, batch["model"], config.match_radius)
 
 
 def training_inputs(batch, config, schedule, generator=None):
@@ -169,7 +183,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
                 continue
             batch = {k: v.to(device) for k, v in batch.items()}
             X_t, target = training_inputs(batch, config, schedule, gen)
-            loss = surrogate_l1_loss(_predict(net, model, batch, X_t, share), target, X_t)  # Eq. 13
+            loss = _loss(net, model, batch, X_t, target, config, share)  # Eq. 13
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

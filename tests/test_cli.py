@@ -37,8 +37,8 @@ def _rejected(argv, capsys):
 
 
 def test_real_dataset_without_root_says_how_to_get_it(capsys):
-    err = _rejected(["eval", "--dataset", "tudl", "--no-baselines"], capsys)
-    assert "argument --root:" in err and "download_bop.py --dataset tudl" in err
+    err = _rejected(["eval", "--dataset", "lm", "--no-baselines"], capsys)  # lm has no render
+    assert "argument --root:" in err and "download_bop.py --dataset lm" in err
 
 
 @pytest.mark.skipif(not all((CHECKPOINT_DIR / f"{c}.pt").exists() for c in SHIPPED.values()),
@@ -100,7 +100,7 @@ BAD_FLAGS = [  # (argv, the flag, what the message must say)
     (["train", "--n-model", "-3"], "--n-model", "an integer >= 1"),
     (["train", "--n-source", "100000"], "--n-source", "at most 512"),
     (["train", "--n-model", "100000"], "--n-model", "at most 1024"),
-    (["train", "--split", "train_real"], "--split", "'train' and 'test'"),
+    (["train", "--split", "train_real"], "--split", "'train', 'val' and 'test'"),
     (["train", "--export", "dcp.json"], "--export", "a .pt path"),
     (["eval", "--methods", "Bogus", "DCP"], "--methods", "unknown 'Bogus'; choose from 'DCP'"),
     (["eval", "--methods"], "--methods", "expected at least one argument"),
@@ -148,14 +148,14 @@ def test_unreadable_bop_folder_is_one_line_naming_the_flag(tmp_path, capsys):
 
 def _no_pairs(monkeypatch):
     """``build_pairs`` that finds nothing usable, as on a dataset whose every depth is missing."""
-    from minireg.data import pairs
+    from minireg.data import datasets, pairs
 
     def build_pairs(root, *args, n_source=512, n_model=1024, **kwargs):
         report = pairs.PairReport()
         report.count("missing_depth", "test scene 1 image 0 instance 0 (obj 1): missing image")
         return pairs.PairSet([], report, {})
 
-    monkeypatch.setattr(pairs, "build_pairs", build_pairs)
+    monkeypatch.setattr(datasets, "build_pairs", build_pairs)
 
 
 def test_every_pair_skipped_prints_the_report_and_exits(tmp_path, monkeypatch, capsys):
@@ -166,3 +166,22 @@ def test_every_pair_skipped_prints_the_report_and_exits(tmp_path, monkeypatch, c
     assert f"no usable pairs in --root {tmp_path} split test" in err
     err = _rejected(["train", "--data", str(tmp_path), "--epochs", "1"], capsys)
     assert f"no usable pairs in --data {tmp_path} split train_real" in err
+
+
+def test_eval_without_root_renders_the_datasets_test_split(capsys):
+    from minireg.data.models import bop_models_dir
+
+    try:
+        bop_models_dir("tudl")
+    except FileNotFoundError:
+        pytest.skip("no BOP models: set MINIREG_BOP_MODELS to a folder with tudl/models")
+    assert main(["eval", "--dataset", "tudl", "--limit", "2", "--methods", "ICP", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "2 TUD-L (render) test pairs" in out and "| ICP " in out
+
+
+def test_eval_without_root_or_models_says_what_to_set(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MINIREG_BOP_MODELS", str(tmp_path / "none"))
+    monkeypatch.setenv("MINIREG_DATA_DIR", str(tmp_path))
+    err = _rejected(["eval", "--dataset", "lmo"], capsys)
+    assert "argument --root: without --root, --dataset lmo renders its test split" in err

@@ -1,8 +1,11 @@
+import math
+
+import pytest
 import torch
 
 from minireg.diffusion import q_sample
 from minireg.lie import random_se3, se3_exp, se3_inverse, transform_points
-from minireg.losses import denoising_matching_loss, surrogate_l1_loss
+from minireg.losses import correspondence_loss, denoising_matching_loss, surrogate_l1_loss
 from minireg.schedules import cosine_schedule
 
 
@@ -49,3 +52,17 @@ def test_l1_loss_has_gradients():
     X = torch.randn(2, 10, 3, generator=g)
     surrogate_l1_loss(se3_exp(xi) @ target, se3_exp(0.1 * torch.ones(2, 6)) @ target, X).backward()
     assert torch.isfinite(xi.grad).all() and xi.grad.abs().sum() > 0
+
+
+def test_correspondence_loss_is_zero_for_the_true_matches_and_log_m_for_none():
+    g = torch.Generator().manual_seed(5)
+    model = torch.randn(2, 30, 3, generator=g, dtype=torch.float64) * 0.05
+    H = random_se3(2, 0.02, generator=g, dtype=torch.float64)
+    source = transform_points(se3_inverse(H), model[:, :10])  # partners: model points 0..9
+    true = torch.full((2, 10, 30), -1e9, dtype=torch.float64)
+    true[:, torch.arange(10), torch.arange(10)] = 0.0
+    assert correspondence_loss(true, H, source, model, radius=0.01) == pytest.approx(0.0)
+    uniform = torch.full((2, 10, 30), -math.log(30), dtype=torch.float64)
+    assert correspondence_loss(uniform, H, source, model, 0.01) == pytest.approx(math.log(30))
+    far = transform_points(se3_inverse(H), model[:, :10] + 1.0)  # no partner within the radius
+    assert correspondence_loss(uniform, H, far, model, 0.01) == 0.0

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import subprocess
 import sys
@@ -20,7 +21,15 @@ from minireg.lie import random_se3, transform_points
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import build_surrogate
 from minireg.schedules import cosine_schedule
-from minireg.train import TrainConfig, _predict, collate, distinct_models, train, training_inputs
+from minireg.train import (
+    TrainConfig,
+    _loss,
+    _predict,
+    collate,
+    distinct_models,
+    train,
+    training_inputs,
+)
 
 TINY_DCP = {"k": 8, "edge_channels": [16, 16], "emb_dims": 16, "heads": 2, "ff_dims": 32}
 
@@ -203,3 +212,17 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
     assert a == b
     # Each rank saw half of the 16 pairs per epoch (DistributedSampler).
     assert log["epochs"][0]["pairs"] == 8
+
+
+def test_the_correspondence_loss_adds_to_eq13():
+    batch = collate(_object_samples(4))
+    losses = []
+    for weight in (0.0, 0.5):
+        torch.manual_seed(0)
+        net = build_surrogate("dcp", **TINY_DCP).train()
+        cfg = TrainConfig(model="dcp", net_kwargs=TINY_DCP, match_weight=weight, match_radius=0.05)
+        losses.append(_loss(net, net, batch, batch["source"], batch["H0"], cfg, share=True))
+    assert losses[1] > losses[0] > 0  # the cross-entropy of an untrained net is positive
+    cfg = TrainConfig(model="dcp", epochs=1, batch_size=2, net_kwargs=TINY_DCP, match_weight=0.5)
+    _, log = train(cfg, _object_samples(4), progress=False, device="cpu")
+    assert math.isfinite(log["epochs"][0]["loss"])

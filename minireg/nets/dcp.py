@@ -242,7 +242,7 @@ class DCP(Surrogate):
         idx, ppf = self.dgcnn.graph(source * self.coord_scale)
         return DCPSourceGraph(idx=idx, ppf=ppf)
 
-    def forward(self, source, model, model_features=None, source_graph=None):
+    def forward(self, source, model, model_features=None, source_graph=None, return_matches=False):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
 
         Args:
@@ -251,8 +251,10 @@ class DCP(Surrogate):
             model_features: optional output of :meth:`encode_model` for this ``model``.
             source_graph: optional output of :meth:`encode_source` for this cloud or a rigidly
                 moved copy of it.
+            return_matches: also return the log soft-correspondences ``(B, N, M)`` (each source
+                point's log-probabilities over the model points), for a matching loss.
         Returns:
-            ``(B, 4, 4)`` rigid transforms (float, device of the inputs).
+            ``(B, 4, 4)`` rigid transforms (float, device of the inputs), or ``(H, log_matches)``.
         """
         check_pair(source, model, self.k, self._dtype())
         if model_features is None:
@@ -267,6 +269,7 @@ class DCP(Surrogate):
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
         mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))
-        scores = torch.softmax(src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1]),
-                               dim=-1)  # (B, N, M), soft correspondences
-        return weighted_procrustes(source, scores @ model)
+        log_scores = torch.log_softmax(
+            src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1]), dim=-1)  # (B, N, M)
+        H = weighted_procrustes(source, log_scores.exp() @ model)  # soft correspondences
+        return (H, log_scores) if return_matches else H
