@@ -21,13 +21,13 @@ import platform
 from pathlib import Path
 
 import torch
+from timing import timed
 
 from minireg.diffusion import DiffusionConfig
 from minireg.lie import random_se3, transform_points
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import build_surrogate
 from minireg.train import TrainConfig, _predict, training_inputs
-from timing import timed
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_train.json"
 ROWS = [("dcp", {}), ("dcp", {"features": "ppf"}), ("dcp", {"features": "ppf+xyz"}),
