@@ -18,13 +18,15 @@ from minireg.nets.common import (
     knn,
     neighbour_max,
     point_pair_features,
+    ppf_histograms,
     weighted_procrustes,
 )
 from minireg.nets.rpmnet import sinkhorn_match
 
 NETS = ["dcp", "rpmnet"]
 #: Networks whose matching features a rigid motion of either cloud leaves unchanged.
-INVARIANT = [("dcp", {"features": "ppf"}), ("rpmnet", {"features": "ppf"})]
+INVARIANT = [("dcp", {"features": "ppf"}), ("dcp", {"features": "hist"}),
+             ("rpmnet", {"features": "ppf"})]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -293,6 +295,23 @@ def test_unsigned_ppf_ignore_the_signs_of_the_normals():
     _, ppf_flipped = point_pair_features(points, normals * flips, idx, unsigned=True)
     torch.testing.assert_close(ppf_flipped, ppf, atol=1e-5, rtol=0)
     assert ppf[..., :3].max() <= torch.pi / 2 + 1e-6 < signed[..., :3].max()
+
+
+def test_ppf_histograms_are_normalised_and_invariant():
+    g = torch.Generator().manual_seed(6)
+    points = torch.randn(2, 40, 3, generator=g)
+    idx = knn(points, 8)
+    normals = estimate_normals(points, idx)
+    hist = ppf_histograms(points, normals, idx, bins=5)
+    assert hist.shape == (2, 40, 40)
+    own = hist[..., :20].view(2, 40, 4, 5)
+    torch.testing.assert_close(own.sum(-1), torch.ones(2, 40, 4))  # one unit per PPF channel
+    assert (hist >= 0).all()
+    R = so3_exp(torch.tensor([[0.3, -2.0, 1.0]]))
+    flips = torch.where(torch.rand(2, 40, 1, generator=g) < 0.5, -1.0, 1.0)
+    moved = ppf_histograms(points @ R.transpose(-1, -2) + 0.5, normals @ R.transpose(-1, -2) * flips,
+                           idx, bins=5)
+    torch.testing.assert_close(moved, hist, atol=1e-5, rtol=0)
 
 
 def test_bad_features_are_named():

@@ -200,6 +200,39 @@ def point_pair_features(points, normals, idx, unsigned=False):
     return offsets, torch.cat([angles, offsets.norm(dim=-1, keepdim=True)], dim=-1)
 
 
+@torch.no_grad()
+def ppf_histograms(points, normals, idx, bins=8):
+    """Histograms of a neighbourhood's unsigned PPF: a fixed (not learned) invariant descriptor.
+
+    Per point, each of the 4 unsigned PPF channels over its ``k`` neighbours (angles over
+    ``[0, pi/2]``, distances over ``[0, the neighbourhood's largest]``) is binned into ``bins``
+    bins with linear weights, and normalised by ``k``; then, as in FPFH (Rusu et al., 2009), each
+    point's histogram is averaged with its neighbours' and both are kept. A rigid motion and the
+    signs of the normals leave it unchanged; the distance bins adapt to the sampling density.
+
+    Args:
+        points: ``(B, N, 3)``.
+        normals: ``(B, N, 3)`` unit normals.
+        idx: ``(B, N, k)`` neighbourhoods.
+    Returns:
+        ``(B, N, 8 bins)``: the point's own histograms, then their neighbourhood mean.
+    """
+    ppf = point_pair_features(points, normals, idx, unsigned=True)[1]  # (B, N, k, 4)
+    d = ppf[..., 3:]
+    scaled = torch.cat([ppf[..., :3] / (math.pi / 2),
+                        d / d.amax(dim=2, keepdim=True).clamp(min=1e-12)], dim=-1)
+    pos = scaled.clamp(0, 1) * (bins - 1)  # (B, N, k, 4) positions on the bin axis
+    lo = pos.floor().clamp(max=bins - 2)
+    w = pos - lo
+    B, N, k, C = pos.shape
+    hist = points.new_zeros(B, N, C, bins)
+    lo = lo.long().transpose(2, 3)  # (B, N, 4, k)
+    w = w.transpose(2, 3)
+    hist.scatter_add_(3, lo, 1 - w).scatter_add_(3, lo + 1, w)
+    own = hist.reshape(B, N, C * bins) / k
+    return torch.cat([own, gather(own, idx).mean(dim=2)], dim=-1)
+
+
 def mlp(channels: Sequence[int], last_act=True, norm=True):
     """Channel-last ``Linear -> LayerNorm -> ReLU`` stack over ``channels`` (in, ..., out).
 

@@ -12,7 +12,10 @@ checkpoints use); ``"ppf"`` a learned embedding of each point's point-pair featu
 between PCA normals and offsets, and distances: what a rigid motion leaves unchanged), so the
 whole network is rotation-invariant and a part turned by 150 degrees looks the same; ``"ppf+xyz"``
 both, so the network can also use where the points are once the reverse process has brought the
-source near the model (the reference code's Diff-DCP fuses coordinates and PPF the same way).
+source near the model (the reference code's Diff-DCP fuses coordinates and PPF the same way);
+``"hist"`` / ``"hist+xyz"`` fixed FPFH-like histograms of the unsigned PPF
+(:func:`~minireg.nets.common.ppf_histograms`) instead of the learned embedding: invariant and
+informative before any training, so far fewer steps are needed.
 
 Differences from the reference code, all deliberate: ``LayerNorm`` instead of ``BatchNorm`` (no
 train/eval gap, any batch size), the kNN graph is built on coordinates once per cloud (DGCNN's
@@ -39,10 +42,12 @@ from minireg.nets.common import (
     mlp,
     neighbour_max,
     point_pair_features,
+    ppf_histograms,
     weighted_procrustes,
 )
 
-FEATURES = ("xyz", "ppf", "ppf+xyz")
+FEATURES = ("xyz", "ppf", "ppf+xyz", "hist", "hist+xyz")
+HIST_BINS = 8  # per PPF channel: 2 x 4 x 8 = 64 input channels
 
 
 @dataclass(frozen=True)
@@ -56,7 +61,8 @@ class DCPModelCache(ModelCache):
 
 @dataclass(frozen=True)
 class DCPSourceGraph(SourceGraph):
-    """The coordinate kNN graph ``idx (B, N, k)`` and, for PPF inputs, ``ppf (B, N, k, 4)``."""
+    """The coordinate kNN graph ``idx (B, N, k)`` and, for PPF inputs, ``ppf (B, N, k, 4)`` (or
+    the histograms ``(B, N, 64)``)."""
 
     ppf: torch.Tensor | None = None
 
@@ -103,7 +109,9 @@ class DGCNN(nn.Module):
     def __init__(self, channels, emb_dims, k, dynamic_graph, features="xyz"):
         super().__init__()
         self.ppf = PPFEmbedding(channels[0]) if "ppf" in features else None
-        c_in = (channels[0] if self.ppf is not None else 0) + (3 if "xyz" in features else 0)
+        self.hist = "hist" in features
+        c_in = (channels[0] if self.ppf is not None else 0) + (3 if "xyz" in features else 0) + \
+            (8 * HIST_BINS if self.hist else 0)
         widths = (c_in, *channels)
         self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in itertools.pairwise(widths))
         self.project = mlp([sum(channels), emb_dims])
@@ -113,6 +121,8 @@ class DGCNN(nn.Module):
         """The rigid-invariant part of ``points (B, N, 3)`` (scaled): kNN ``idx`` and, for PPF
         inputs, the unsigned PPF over the same neighbourhoods."""
         idx = knn(points, self.k)
+        if self.hist:
+            return idx, ppf_histograms(points, estimate_normals(points, idx), idx, HIST_BINS)
         if self.ppf is None:
             return idx, None
         return idx, point_pair_features(points, estimate_normals(points, idx), idx, unsigned=True)[1]
@@ -125,7 +135,7 @@ class DGCNN(nn.Module):
         if idx is None:
             idx, ppf = self.graph(points)
         parts = ([self.ppf(ppf)] if self.ppf is not None else []) + \
-            ([points] if self.use_xyz else [])
+            ([ppf] if self.hist else []) + ([points] if self.use_xyz else [])
         h = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
         outs = []
         for i, conv in enumerate(self.convs):
