@@ -29,13 +29,7 @@ INVARIANT = [("dcp", {"features": "ppf"}), ("dcp", {"features": "hist"}),
              ("rpmnet", {"features": "ppf"})]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors gain nothing from threads, and a shared, busy CPU makes them much slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def ellipsoid(n, generator, axes=(0.08, 0.05, 0.03)):
