@@ -21,7 +21,7 @@ from minireg.nets.common import (
     ppf_histograms,
     weighted_procrustes,
 )
-from minireg.nets.rpmnet import sinkhorn_match
+from minireg.nets.sinkhorn import sinkhorn_match
 
 NETS = ["dcp", "rpmnet"]
 #: Networks whose matching features a rigid motion of either cloud leaves unchanged.
