@@ -11,14 +11,13 @@ A source cloud is stored centred: ``source = p_cam - source_centroid`` with ``so
 
 import torch
 
-from .lie import se3_inverse
+from .lie import se3_from_rt, se3_inverse
 
 
 def _offset(c, dtype, device):
+    """The pure translation ``[[I, c], [0, 1]]``, ``(..., 4, 4)``."""
     c = torch.as_tensor(c, dtype=dtype, device=device)
-    T = torch.eye(4, dtype=dtype, device=device).repeat(*c.shape[:-1], 1, 1)
-    T[..., :3, 3] = c
-    return T
+    return se3_from_rt(torch.eye(3, dtype=dtype, device=device).expand(*c.shape[:-1], 3, 3), c)
 
 
 def cam_T_m2c_to_H0(cam_T_m2c, source_centroid):

@@ -6,13 +6,7 @@ out so that it stays finite when singular values coincide.
 
 import torch
 
-from .lie import se3_inverse, so3_hat
-
-
-def _vee_asym(X):
-    """``vee(X - X^T)`` for ``(..., 3, 3)``: ``(X21 - X12, X02 - X20, X10 - X01)``."""
-    return torch.stack([X[..., 2, 1] - X[..., 1, 2], X[..., 0, 2] - X[..., 2, 0],
-                        X[..., 1, 0] - X[..., 0, 1]], dim=-1)
+from .lie import se3_from_rt, se3_inverse, so3_hat, so3_vee
 
 
 class _SpecialProcrustes(torch.autograd.Function):
@@ -44,7 +38,7 @@ class _SpecialProcrustes(torch.autograd.Function):
         trace = P.diagonal(dim1=-2, dim2=-1).sum(-1)[..., None, None]
         scale = P.abs().amax(dim=(-1, -2), keepdim=True)
         K = trace * eye - P + (1e-9 * scale + 1e-30) * eye
-        m = _vee_asym(R.transpose(-1, -2) @ grad_R.double())
+        m = 2 * so3_vee(R.transpose(-1, -2) @ grad_R.double())  # vee(X - X^T)
         g = torch.linalg.solve(K, m.unsqueeze(-1)).squeeze(-1)
         return (R @ so3_hat(g)).to(grad_R.dtype)
 
@@ -68,9 +62,7 @@ def weighted_procrustes(source, target, weights=None, eps=1e-8):
     A = (w * (target - mean_y.unsqueeze(1))).transpose(-1, -2) @ (source - mean_x.unsqueeze(1))
     R = _SpecialProcrustes.apply(A)  # (B, 3, 3)
     t = mean_y - (R @ mean_x.unsqueeze(-1)).squeeze(-1)
-    H = torch.cat([R, t.unsqueeze(-1)], dim=-1)
-    bottom = H.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(H.shape[0], 1, 4)
-    return torch.cat([H, bottom], dim=1)
+    return se3_from_rt(R, t)
 
 
 class OracleSurrogate:
@@ -86,3 +78,22 @@ class OracleSurrogate:
     def __call__(self, X_t, model):
         H_t = weighted_procrustes(self.source, X_t)
         return self.H0 @ se3_inverse(H_t)
+
+
+def check_cloud_pair(source, model, fn):
+    """Raise unless ``source`` and ``model`` are non-empty ``(B, N, 3)`` / ``(B, M, 3)`` float
+    tensors with one batch size; messages name ``fn`` and the offending argument.
+
+    The shape checks every consumer of a (source, model) pair shares (the reverse loop, the nets).
+    """
+    for name, x in (("source", source), ("model", model)):
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"{fn}: '{name}' must be a torch.Tensor, got {type(x).__name__}")
+        if x.dim() != 3 or x.shape[-1] != 3 or 0 in x.shape[:2]:
+            raise ValueError(f"{fn}: '{name}' must be a non-empty (B, N, 3) tensor, "
+                             f"got {tuple(x.shape)}")
+        if not x.is_floating_point():
+            raise ValueError(f"{fn}: '{name}' must be a floating-point tensor, got {x.dtype}")
+    if source.shape[0] != model.shape[0]:
+        raise ValueError(f"{fn}: 'source' and 'model' have different batch sizes: "
+                         f"{source.shape[0]} and {model.shape[0]}")

@@ -17,11 +17,13 @@ in between. ``so3_log`` goes through a unit quaternion picked by Shepperd's meth
 accurate near pi where the ``arccos`` of the trace used by many codes loses half its digits.
 No Python loops and no batched 3x3 matmuls in the hot paths: each entry is written out. The hot
 paths also keep Python numbers out of tensor arithmetic: each one is converted to the tensor's dtype
-on every op (four extra dispatches), which at batch 1 (the reverse process) was a quarter of the
-time. Constants are cached 0-dim tensors (:func:`_c`) and series go through :func:`_poly`.
+on every op (extra dispatches, which weigh most at batch 1, the reverse process). Constants are
+cached 0-dim tensors (:func:`_c`) and series go through :func:`_poly`. Measured timings:
+``tests/benchmarks/results/bench_lie.json``.
 """
 
 
+import numpy as np
 import torch
 
 # Below these angles the closed forms lose digits to cancellation; Taylor series take over.
@@ -67,8 +69,8 @@ def _check_trailing(x, name, shape, fn):
 def _soa(x, k):
     """``(..., k)`` -> ``k`` contiguous ``(M,)`` rows, one per entry (a single transposing copy).
 
-    Entry-wise arithmetic on contiguous rows is many times faster on CPU than on strided views or
-    on ``(..., 3, 3)`` tensors, and its backward stays cheap.
+    Entry-wise arithmetic on contiguous rows is faster on CPU than on strided views or on
+    ``(..., 3, 3)`` tensors, and its backward stays cheap.
     """
     return x.reshape(-1, k).t().contiguous().unbind(0)
 
@@ -240,7 +242,16 @@ def _split(H):
     return H[..., :3, :3], H[..., :3, 3]
 
 
-def _compose(R, t):
+def se3_from_rt(R, t):
+    """``[[R, t], [0, 1]]`` from rotations ``(..., 3, 3)`` and translations ``(..., 3)``.
+
+    The one builder of homogeneous transforms in minireg. Torch tensors give a tensor (dtype and
+    device of ``R``, differentiable); numpy arrays give a numpy array (their common dtype).
+    """
+    if isinstance(R, np.ndarray):
+        H = np.zeros((*R.shape[:-2], 4, 4), dtype=np.result_type(R, t))
+        H[..., :3, :3], H[..., :3, 3], H[..., 3, 3] = R, t, 1
+        return H
     bottom = torch.zeros(*R.shape[:-2], 1, 4, dtype=R.dtype, device=R.device)
     bottom[..., 0, 3] = 1
     return torch.cat([torch.cat([R, t.unsqueeze(-1)], -1), bottom], -2)
@@ -302,7 +313,7 @@ def se3_inverse(H):
     _check_trailing(H, "H", (4, 4), "se3_inverse")
     R, t = _split(H)
     Rt = R.transpose(-1, -2)
-    return _compose(Rt, -(Rt * t.unsqueeze(-2)).sum(-1))
+    return se3_from_rt(Rt, -(Rt * t.unsqueeze(-2)).sum(-1))
 
 
 def transform_points(H, X):
@@ -362,7 +373,7 @@ def random_se3(n, trans_scale=1.0, generator=None, dtype=torch.float32, device=N
     """``n`` transforms with uniform rotations and Gaussian translations of std ``trans_scale``."""
     R = random_so3(n, generator, torch.float64, device)
     t = trans_scale * torch.randn(n, 3, generator=generator, dtype=torch.float64, device=device)
-    return _compose(R, t).to(dtype)
+    return se3_from_rt(R, t).to(dtype)
 
 
 def check_se3(H, name="H", atol=1e-4):

@@ -407,3 +407,30 @@ def test_no_rotation_raises_in_pairs(copy):
                        match=rf"scene_gt.json \(image {tg.im_id}, instance {g.inst_id}\): cam_R_m2c "
                              "is no rotation"):
         build_pairs(copy, **SMALL)
+
+
+def test_pair_config_keeps_the_cache_key_of_the_keyword_settings():
+    from minireg.data.pairs import PairConfig
+    # the settings part of the cache key, as build_pairs wrote it before PairConfig existed
+    assert json.dumps(PairConfig(obj_ids={3, 1}, n_source=64).key(), sort_keys=True) == (
+        '{"gt_crop": false, "min_points": 32, "min_valid_px": 100, "min_visib_fract": 0.5, '
+        '"n_model": 1024, "n_source": 64, "obj_ids": [1, 3], "outlier_factor": 1.0, '
+        '"scene_ids": null, "seed": 0}')
+    assert PairConfig(obj_ids=[], scene_ids=()).key()["obj_ids"] is None  # empty = no selection
+
+
+def test_build_pairs_takes_a_config_or_keywords_alike(tiny):
+    from minireg.data.pairs import PairConfig
+    by_kw = build_pairs(tiny, seed=5, **SMALL)
+    config = PairConfig(n_source=128, n_model=256, seed=1)
+    by_config = build_pairs(tiny, "test", "test_targets_bop19.json", config, seed=5, cache=False)
+    assert by_kw.params == by_config.params
+    assert all(torch.equal(a["source"], b["source"]) for a, b in zip(by_kw, by_config, strict=True))
+    assert config.seed == 1  # frozen: the override made a copy
+
+
+def test_build_pairs_rejects_a_bad_config_or_unknown_setting(tiny):
+    with pytest.raises(TypeError, match=r"config must be a PairConfig or None, got int"):
+        build_pairs(tiny, "test", "test_targets_bop19.json", 512)
+    with pytest.raises(TypeError, match=r"unknown setting\(s\) \['crop'\]"):
+        build_pairs(tiny, crop=True, cache=False)

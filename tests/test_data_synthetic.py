@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from minireg.data import bop
+from minireg.data import bop, render
 from minireg.data import synthetic as synth
 
 LAYOUT = synth.SceneLayout(z_range=(0.4, 0.7))
@@ -92,7 +92,7 @@ def _box_scene(R, z, noise):
 
 def test_rays_follow_K_in_the_opencv_convention():
     """Noise-free depth, back-projected with K, lies on the posed mesh (within quantisation)."""
-    R = synth._random_rotation(np.random.default_rng(1))
+    R = render._random_rotation(np.random.default_rng(1))
     box, (depth, masks, _, _), T = _box_scene(R, 0.6, synth.DepthNoise(0.0, 0.0, 1e-9))
     v, u = np.nonzero(depth)
     z = depth[v, u] * 1e-3
@@ -223,3 +223,9 @@ def test_object_ids_and_model_copy_reject_bad_objects(tmp_path):
     for name in ("obj_000002.ply", "models_info.json"):
         assert (tmp_path / "dst/models" / name).read_bytes() == (src / name).read_bytes()
     assert not (tmp_path / "dst/models/obj_000001.ply").exists()
+
+
+def test_renderer_names_stay_importable_from_synthetic():
+    for name in synth.__all__:
+        assert hasattr(synth, name), name
+    assert synth.make_synthetic_bop is render.make_synthetic_bop and synth.Camera is render.Camera

@@ -292,3 +292,11 @@ def test_table_squared_and_per_object_snapshot():
         "| A      |      2 | 2 | 0.00 | 0.50 | 0.00 | 0.50 | 10.00 |\n"
         "| B      |      1 | 2 | 0.50 | 0.50 | 0.50 | 0.50 |  2.50 |\n"
         "| B      |      2 | 2 | 0.00 | 0.00 | 0.50 | 0.50 |  2.50 |\n")
+
+
+def test_split_modules_are_re_exported_from_evaluate():
+    from minireg import evaluate as ev
+    from minireg import results, tables
+    assert ev.EvalResult is results.EvalResult and ev.table is tables.table
+    assert (ev.ERROR_FIELDS, ev.META_FIELDS, ev.TE_FIELDS) == (
+        results.ERROR_FIELDS, results.META_FIELDS, results.TE_FIELDS)

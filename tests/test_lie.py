@@ -8,6 +8,7 @@ same buckets with 1e5 samples and against pypose and roma.
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -593,3 +594,19 @@ def test_is_rotation():
         lie.is_rotation(torch.eye(4))
     with pytest.raises(TypeError, match="rotmat_to_quat: argument 'R'"):
         lie.rotmat_to_quat([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]])
+
+
+def test_se3_from_rt_torch_and_numpy():
+    R = lie.random_so3(2, torch.Generator().manual_seed(31), dtype=torch.float64).requires_grad_()
+    t = torch.tensor([[0.1, 0.2, 0.3], [-1.0, 0.0, 2.0]], dtype=torch.float64)
+    H = lie.se3_from_rt(R, t)
+    assert H.shape == (2, 4, 4) and H.dtype == torch.float64
+    assert torch.equal(H[:, :3, :3], R) and torch.equal(H[:, :3, 3], t)
+    assert torch.equal(H[:, 3], torch.tensor([[0.0, 0, 0, 1]] * 2, dtype=torch.float64))
+    H.sum().backward()
+    assert torch.equal(R.grad, torch.ones(2, 3, 3, dtype=torch.float64))
+    Rn, tn = R.detach().numpy()[0], t.numpy()[0]
+    expected = np.eye(4)
+    expected[:3, :3], expected[:3, 3] = Rn, tn
+    Hn = lie.se3_from_rt(Rn, tn)
+    assert isinstance(Hn, np.ndarray) and Hn.dtype == np.float64 and np.array_equal(Hn, expected)

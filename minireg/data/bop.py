@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..lie import se3_from_rt
+
 MM = 1e-3  # metres per millimetre
 ROT_TOL = 0.05  # ||R^T R - I||_F beyond which a cam_R_m2c is rejected as no rotation
 ROT_EXACT = 1e-9  # ... at or below which it is used as stored (exact annotations stay bit-identical)
@@ -181,9 +183,8 @@ def rotation_from_bop(R_values, path="<pose>"):
 
 def _pose_from_bop(R_values, t_values_mm, path):
     """:func:`pose_from_bop` and the rotation's deviation (see :func:`rotation_from_bop`)."""
-    T = np.eye(4)
-    T[:3, :3], deviation = rotation_from_bop(R_values, path)
-    T[:3, 3] = _floats(t_values_mm, 3, "cam_t_m2c", path) * MM
+    R, deviation = rotation_from_bop(R_values, path)
+    T = se3_from_rt(R, _floats(t_values_mm, 3, "cam_t_m2c", path) * MM)
     if not np.isfinite(T).all():
         raise BopFormatError(f"{path}: pose has non-finite entries")
     return T, deviation

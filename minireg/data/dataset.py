@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import torch
 from torch.utils.data import Dataset
 
+from ..lie import se3_from_rt
+
 
 @dataclass(frozen=True)
 class Augment:
@@ -32,9 +34,8 @@ class Augment:
 
 
 def _translation(delta):
-    T = torch.eye(4, dtype=delta.dtype)
-    T[:3, 3] = delta
-    return T
+    """The pure translation ``[[I, delta], [0, 1]]``, ``(4, 4)``."""
+    return se3_from_rt(torch.eye(3, dtype=delta.dtype), delta)
 
 
 class PairDataset(Dataset):

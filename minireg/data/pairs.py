@@ -20,7 +20,7 @@ import json
 import os
 import warnings
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -411,36 +411,91 @@ def _load_cache(path):
         return None
 
 
-def build_pairs(root, split="test", targets="test_targets_bop19.json", n_source=512, n_model=1024,
-                seed=0, *, models_dir=None, obj_ids=None, scene_ids=None, min_points=32,
-                min_visib_fract=0.5, min_valid_px=100, outlier_factor=1.0, gt_crop=False,
-                cache=True, cache_dir=None, progress=False):
+@dataclass(frozen=True)
+class PairConfig:
+    """How :func:`build_pairs` turns annotated instances into pairs (every field is in the cache key).
+
+    Attributes:
+        n_source, n_model: N source and M model points.
+        seed: drives every random choice.
+        obj_ids, scene_ids: optional selections (any iterable of ints; stored sorted as tuples).
+        min_points: fewer cleaned source points -> skipped.
+        min_visib_fract, min_valid_px: training filters (``targets=None``): visible fraction and
+            valid depth pixels in ``mask_visib``.
+        outlier_factor: drop points with ``|z - median z| > outlier_factor * diameter``.
+        gt_crop: the reference code's crop to the ground-truth box inflated 2x. Off by default:
+            it is a GROUND-TRUTH LEAK (it uses the annotated pose to clean the test input).
+    """
+
+    n_source: int = 512
+    n_model: int = 1024
+    seed: int = 0
+    obj_ids: tuple | None = None
+    scene_ids: tuple | None = None
+    min_points: int = 32
+    min_visib_fract: float = 0.5
+    min_valid_px: int = 100
+    outlier_factor: float = 1.0
+    gt_crop: bool = False
+
+    def __post_init__(self):
+        for name in ("obj_ids", "scene_ids"):
+            ids = getattr(self, name)
+            object.__setattr__(self, name, tuple(sorted(ids)) if ids else None)
+
+    @classmethod
+    def build(cls, config=None, **overrides):
+        """``config`` (default: the defaults) with ``overrides`` replaced.
+
+        Raises:
+            TypeError: ``config`` is not a ``PairConfig``, or an override names no field.
+        """
+        if config is None:
+            config = cls()
+        elif not isinstance(config, cls):
+            raise TypeError(f"build_pairs: config must be a PairConfig or None, got "
+                            f"{type(config).__name__} ({config!r}); pass settings by keyword")
+        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if unknown:
+            raise TypeError(f"build_pairs: unknown setting(s) {unknown}; PairConfig has "
+                            f"{[f.name for f in fields(cls)]}")
+        return replace(config, **overrides)
+
+    def key(self):
+        """The settings as the cache-key dict (id selections as sorted lists, as before)."""
+        out = asdict(self)
+        for name in ("obj_ids", "scene_ids"):
+            out[name] = list(out[name]) if out[name] else None
+        return out
+
+
+def build_pairs(root, split="test", targets="test_targets_bop19.json", config=None, *,
+                models_dir=None, cache=True, cache_dir=None, progress=False, **overrides):
     """Build registration pairs from a BOP dataset (see the module docstring).
 
     Args:
         root: BOP dataset folder (``.../tudl``); ``split`` a folder in it (``test``, ``train_real``).
         targets: target list file in ``root`` (test); ``None`` = every annotated instance (training,
             with the ``min_visib_fract`` / ``min_valid_px`` filters).
-        n_source, n_model: N and M points. seed: drives every random choice.
+        config: :class:`PairConfig` (default: its defaults).
         models_dir: default ``root/models`` (for ``lmo``: ``../lm/models`` if it has none).
-        obj_ids, scene_ids: optional selections. min_points: fewer cleaned points -> skipped.
-        outlier_factor: drop points with ``|z - median z| > outlier_factor * diameter``.
-        gt_crop: the reference code's crop to the ground-truth box inflated 2x. Off by default:
-            it is a GROUND-TRUTH LEAK (it uses the annotated pose to clean the test input).
         cache: read/write ``root/minireg_cache/pairs_{split}_{hash}.npz`` (or ``cache_dir``); the
-            hash covers the parameters and the size / mtime / mode of every input file. A cache
+            hash covers the settings and the size / mtime / mode of every input file. A cache
             file that cannot be loaded is named in one warning, deleted and rebuilt.
+        progress: show a progress bar.
+        **overrides: :class:`PairConfig` fields replacing those of ``config`` (e.g.
+            ``n_source=256, min_points=16``). ``gt_crop=True`` is a GROUND-TRUTH LEAK (it uses the
+            annotated pose to clean the test input); off by default.
     Returns:
         :class:`PairSet` with ``.samples`` (sample dicts, float32 tensors; plus ``inst_id``,
         ``n_points`` cleaned points before sampling, ``model_diameter`` metres, ``symmetric``)
         and ``.report`` (:class:`PairReport`).
+    Raises:
+        TypeError: ``config`` is not a :class:`PairConfig`, or an override names no field.
     """
+    config = PairConfig.build(config, **overrides)
     paths = bop.BopPaths.from_root(root, models_dir)
-    p = _params(paths.root, split, targets, n_source=n_source, n_model=n_model, seed=seed,
-                models_dir=str(paths.models_dir), obj_ids=sorted(obj_ids) if obj_ids else None,
-                scene_ids=sorted(scene_ids) if scene_ids else None, min_points=min_points,
-                min_visib_fract=min_visib_fract, min_valid_px=min_valid_px,
-                outlier_factor=outlier_factor, gt_crop=gt_crop)
+    p = _params(paths.root, split, targets, models_dir=str(paths.models_dir), **config.key())
     path = None
     if cache:
         ids = p["scene_ids"] or (bop.list_scene_ids(paths, split) if paths.split_dir(split).is_dir()

@@ -22,9 +22,3 @@ def data_dir() -> Path:
     raw = os.environ.get(ENV_VAR) or DEFAULT_DIR
     return Path(raw).expanduser().resolve()
 
-
-def dataset_dir(name: str) -> Path:
-    """``data_dir() / name``, e.g. ``dataset_dir("tudl")`` for a downloaded BOP dataset."""
-    if not name or Path(name).name != name:
-        raise ValueError(f"dataset_dir: expected a plain folder name, got {name!r}")
-    return data_dir() / name

@@ -104,7 +104,8 @@ def gather(values, idx):
 
 #: Above this many gathered entries (``B Q k C``, 8 MB of float32) the inference path of
 #: :func:`neighbour_max` keeps a running max over the ``k`` neighbours instead of materialising them
-#: (5x faster at batch 32, 3x slower at batch 1, where the ``k`` extra calls dominate).
+#: (faster for large batches; slower for small ones, where the ``k`` extra calls dominate;
+#: timings: ``tests/benchmarks/results/bench_nets.json``).
 _GATHER_LIMIT = 1 << 21
 
 
@@ -128,7 +129,7 @@ def neighbour_max(values, idx):
     ``(B, Q, k, C)`` tensor exists only inside ``no_grad`` to find the arg-max; the differentiable
     part gathers ``(B, Q, C)`` entries, so the backward pass is a small scatter instead of a pass
     over all edges. The gradient goes to one arg-max neighbour (``amax`` would split it between
-    ties). ``amax`` is ~6x faster than ``max(...).indices`` on CPU, hence the two paths.
+    ties). ``amax`` is faster than ``max(...).indices`` on CPU, hence the two paths.
 
     Args:
         values: ``(B, N, C)``.
@@ -141,7 +142,7 @@ def neighbour_max(values, idx):
             return _running_max(values, idx)
         return gather(values, idx).amax(dim=2)
     with torch.no_grad():
-        # ``max(...).indices``: ``argmax`` over a non-last dim is several times slower on CPU
+        # ``max(...).indices``: ``argmax`` over a non-last dim is slower on CPU
         best = idx.gather(2, gather(values, idx).max(dim=2).indices)  # (B, Q, C) indices into N
     return values.gather(1, best)
 
