@@ -23,7 +23,7 @@ class _SinkhornMatch(torch.autograd.Function):
     def forward(ctx, log_alpha, values, n_iters):
         shift = log_alpha.amax(dim=2, keepdim=True).clamp(min=0.0)  # (B, N, 1), cancels exactly
         # floor at exp(-60) ~ 1e-26 of the row's largest entry: below about exp(-87) float32
-        # stores denormals, whose exp and products run ~40x slower on x86 CPUs
+        # stores denormals, whose exp and products are much slower on x86 CPUs
         K = (log_alpha - shift).clamp_(min=_LOG_FLOOR).exp_()
         slack = torch.exp(-shift)
         b = log_alpha.new_ones(log_alpha.shape[0], log_alpha.shape[2], 1)
@@ -72,7 +72,7 @@ def sinkhorn_match(log_alpha, values, n_iters):
     log_alpha_ij)`` keeps ``K <= 1`` and cancels exactly (a row's scale is undone by its next
     normalisation), so each round is a matrix-vector product instead of a logsumexp, and ``P``
     itself is never formed (``values = I`` returns it). Entries of ``K`` below ``exp(-60)`` are
-    raised to it: float32 would store them as denormals, which made the whole match ~3x slower.
+    raised to it: float32 would store them as denormals, which slow the whole match down.
 
     Args:
         log_alpha: ``(B, N, M)`` affinities.
