@@ -15,15 +15,11 @@ ICP and FGR are then repeatable; RANSAC runs its hypotheses on several threads a
 a slightly different winner from run to run (measured: see ``docs/metrics.md``).
 """
 
-import itertools
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
-
-from .evaluate import evaluate
 
 try:  # Open3D's import fails with ImportError, or OSError when libusb-1.0 is missing.
     import open3d as o3d
@@ -55,7 +51,7 @@ def _require_open3d():
 class BaselineConfig:
     """Parameters of the classical baselines, in metres.
 
-    The defaults are what :func:`tune_baselines` (:data:`TUNING_STAGES`) chose on 60 validation
+    The defaults are what :func:`minireg.experiments.tune_baselines` (:data:`TUNING_STAGES`) chose on 60 validation
     pairs of minireg-synth (a separate render; ``tests/benchmarks/tune_baselines.py``, scores in
     ``docs/metrics.md``): 4 mm voxels, normals 1.5 cm, FPFH 5 cm, inlier gate 1 cm, refinement
     gate 10 cm, ICP gate 20 cm (the known setting -- no voxels, normals 1.5 cm, FPFH 4 cm,
@@ -232,7 +228,8 @@ def classical_methods(config=None, missing_ok=False):
     return {name: ClassicalMethod(name, *spec[name], config) for name in METHOD_NAMES}
 
 
-# The search behind BaselineConfig's defaults: stages run in order, each from the previous best.
+# The search behind BaselineConfig's defaults (minireg.experiments.tune_baselines runs it): stages
+# run in order, each from the previous best.
 TUNING_STAGES = (
     ({"voxel_size": (0.0, 0.004), "normal_radius": (0.01, 0.015, 0.02),
       "feature_radius": (0.03, 0.04, 0.05)}, ("RANSAC + ICP", "FGR + ICP")),
@@ -240,45 +237,3 @@ TUNING_STAGES = (
      ("RANSAC + ICP", "FGR + ICP")),
     ({"icp_max_dist": (0.01, 0.02, 0.05, 0.1, 0.2)}, ("ICP", "ICP (point-to-plane)")),
 )
-
-
-def _score(result):
-    """Mean over methods of the mean of the four Table 1 fractions (5/10 deg, 1/2 cm)."""
-    keys = ("re_5deg", "re_10deg", "te_1cm", "te_2cm")
-    return float(np.mean([np.mean([s[k] for k in keys]) for s in result.summaries().values()]))
-
-
-def tune_baselines(samples_val, stages=TUNING_STAGES, base=None, progress=False):
-    """Grid-search the voxel / radius / gate parameters on a validation split.
-
-    Each stage is ``(grid, methods)``: every combination of ``grid`` (``{field: values}`` over
-    :class:`BaselineConfig` fields) is scored by running ``methods`` (names from
-    :func:`classical_methods`) on ``samples_val``; the score is the mean, over the methods and the
-    four Table 1 thresholds (5 and 10 deg, 1 and 2 cm, Euclidean TE of H0), of the fraction of
-    samples below threshold. The best setting (ties: the earlier one) seeds the next stage.
-
-    Args:
-        samples_val: sequence of sample dicts (``source``, ``model``, ``H0``,
-            ``source_centroid``, ...), a validation split (never the test split).
-        stages: the search; default :data:`TUNING_STAGES` (what chose the defaults).
-        base: starting config (default ``BaselineConfig()``).
-        progress: a progress bar over each stage's grid.
-    Returns:
-        ``(best_config, log)``; ``log`` lists ``{"stage", "settings", "score"}`` in search order.
-    """
-    _require_open3d()
-    best = base or BaselineConfig()
-    log = []
-    for stage, (grid, methods) in enumerate(stages):
-        keys, top = list(grid), (-1.0, best)
-        combos = list(itertools.product(*grid.values()))
-        for values in tqdm(combos, desc=f"stage {stage}", leave=False, disable=not progress):
-            settings = dict(zip(keys, values, strict=True))
-            cfg = replace(best, **settings)
-            chosen = {k: v for k, v in classical_methods(cfg).items() if k in methods}
-            score = _score(evaluate(chosen, samples_val, progress=False, warmup=0))
-            log.append({"stage": stage, "settings": settings, "score": score})
-            if score > top[0]:
-                top = (score, cfg)
-        best = top[1]
-    return best, log

@@ -87,12 +87,13 @@ def _check_root(parser, flag, root):
 
 
 def _check_points(parser, args):
-    """``--n-source`` / ``--n-model`` may not exceed the points ``build_pairs`` stores per pair."""
-    from .data.pairs import build_pairs
+    """``--n-source`` / ``--n-model`` may not exceed the points ``build_pairs`` stores per pair
+    (the defaults of its :class:`~minireg.data.pairs.PairConfig`)."""
+    from .data.pairs import PairConfig
 
-    stored = inspect.signature(build_pairs).parameters
+    stored = PairConfig()
     for flag, key in (("--n-source", "n_source"), ("--n-model", "n_model")):
-        n, have = getattr(args, key), stored[key].default
+        n, have = getattr(args, key), getattr(stored, key)
         if n is not None and n > have:
             parser.error(f"argument {flag}: at most {have} (the points stored per pair), got {n}")
 
@@ -271,47 +272,26 @@ def cmd_train(args):
 
 
 def _export(args, net, config, log, samples, split):
-    """Save a shipped-style checkpoint with its card; test metrics are added by ``eval --card``."""
-    import platform
-
-    from .inference import save_checkpoint
+    """Save a shipped-style checkpoint with its card; test metrics are added by ``eval --update-cards``."""
+    from .experiments import export_checkpoint
 
     path = _export_path(args.export)
-    card = {
-        "name": path.stem, "model": config.model, "mode": config.mode,
-        "parameters": sum(p.numel() for p in net.parameters()),
-        "net_config": net.config(), "train_config": log["config"],
-        "data": {"dataset": args.data, "split": split, "pairs": len(samples)},
-        "points": {"n_source": args.n_source, "n_model": args.n_model},
-        "epochs_completed": len(log["epochs"]), "final_loss": log["epochs"][-1]["loss"],
-        "wall_minutes": round(log["wall_s"] / 60, 2),
-        "machine": f"{platform.machine()}, {log['threads']} torch threads, torch {log['torch']}",
-        "command": shlex.join(["minireg", *sys.argv[1:]]),
-    }
-    save_checkpoint(path, net, config.model, config.diffusion, card)
+    data = {"dataset": args.data, "split": split, "pairs": len(samples)}
+    points = {"n_source": args.n_source, "n_model": args.n_model}
+    export_checkpoint(path, net, config, log, data, points, shlex.join(["minireg", *sys.argv[1:]]))
     print(f"wrote {path} and its card {path.with_suffix('.json').name}")
 
 
 def cmd_eval(args):
     from .data.datasets import get_dataset
     from .evaluate import evaluate, table
-    from .inference import shipped_methods
+    from .experiments import paired_lines, table1_methods, update_cards
 
     entry = get_dataset(args.dataset)
     samples, _ = _samples(args.dataset, args.root, "test", args.limit)
-    methods, missing = shipped_methods(args.methods, folder=entry.checkpoints)
-    if missing:
-        print(f"note: no shipped checkpoint for {', '.join(missing)}")
-    if not args.no_baselines:
-        from .baselines import classical_methods
-
-        try:
-            classical = classical_methods()
-        except ImportError as e:
-            print(f"note: classical baselines skipped: {e}")
-            classical = {}
-        methods.update({k: v for k, v in classical.items()
-                        if not args.methods or k in args.methods})
+    methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines)
+    for note in notes:
+        print(note)
     if not methods:
         raise SystemExit("nothing to evaluate: no checkpoints and no baselines")
     name = entry.title(real=args.root is not None)
@@ -319,9 +299,8 @@ def cmd_eval(args):
     t0 = time.perf_counter()
     result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
     print(table({name: result}))
-    for plain in ("DCP", "RPMNet"):
-        if {plain, f"Diff-{plain}"} <= set(result.methods):
-            print(_paired_line(result, plain, f"Diff-{plain}"))
+    for line in paired_lines(result):
+        print(line)
     if args.batch_size > 1:
         stacked = [m for m, b in result.batch_sizes.items() if b > 1]
         print(f"ms: time per pair; {', '.join(stacked)} ran {args.batch_size} pairs per call "
@@ -329,7 +308,8 @@ def cmd_eval(args):
     if args.per_object:
         print(table({name: result}, per_object=True))
     if args.update_cards:
-        _update_cards(result, name, len(samples), entry.checkpoints)
+        for path in update_cards(result, name, len(samples), entry.checkpoints):
+            print(f"updated {path.name}")
     if args.out:
         result.to_json(args.out)
         print(f"saved per-instance results to {args.out}")
@@ -352,32 +332,6 @@ def _write_bop_results(dest, result, samples, dataset):
         path = dest if dest.suffix == ".csv" else dest / bop_filename(method, dataset)
         write_bop_results(path, bop_rows(result, method, samples))
         print(f"saved BOP results of {method} to {path}")
-
-
-def _paired_line(result, plain, diff):
-    """How the ``Diff-`` row differs from its plain row at 5 deg and 1 cm, on the same pairs."""
-    parts = []
-    for field, threshold, unit in (("re_deg", 5, " deg"), ("te_cm", 1, " cm")):
-        b = result.paired_bootstrap(plain, diff, field, threshold)
-        parts.append(f"{threshold}{unit} {b['diff']:+.2f} ({b['low']:+.2f}..{b['high']:+.2f}; "
-                     f"{b['only_b']} pairs gained, {b['only_a']} lost)")
-    return f"{diff} vs {plain}, 95% paired-bootstrap interval: " + ", ".join(parts)
-
-
-def _update_cards(result, dataset, n_pairs, folder=""):
-    """Write each shipped checkpoint's test metrics into its JSON card."""
-    from .inference import CHECKPOINT_DIR, SHIPPED
-
-    for row, ckpt in SHIPPED.items():
-        if row not in result.methods:
-            continue
-        path = CHECKPOINT_DIR / folder / f"{ckpt}.json"
-        card = json.loads(path.read_text())
-        s = result.summary(row)
-        card["test_metrics"] = {"dataset": dataset, "split": "test", "pairs": n_pairs,
-                                **{k: round(v, 4) for k, v in s.items() if isinstance(v, float)}}
-        path.write_text(json.dumps(card, indent=1) + "\n")
-        print(f"updated {path.name}")
 
 
 def cmd_synth(args):

@@ -7,12 +7,6 @@ vector sums below by sums in the Lie algebra.
 
 import torch
 
-from .schedules import NoiseSchedule
-
-
-def _coef(schedule: NoiseSchedule, name, t, x):
-    return schedule.extract(name, t, x).reshape(-1, *([1] * (x.dim() - 1)))
-
 
 def q_sample(x0, t, schedule, noise=None, generator=None):
     """``x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) eps`` (Eq. 1).
@@ -24,20 +18,20 @@ def q_sample(x0, t, schedule, noise=None, generator=None):
     """
     if noise is None:
         noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype, device=x0.device)
-    abar = _coef(schedule, "alphas_cumprod", t, x0)
+    abar = schedule.extract("alphas_cumprod", t, x0, x0.dim() - 1)
     return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
 
 
 def q_posterior(x0, xt, t, schedule):
     """Mean and variance of ``q(x_{t-1} | x_t, x_0)`` (Eq. 3): ``lambda_0 x_0 + lambda_1 x_t``, ``beta_tilde``."""
-    mean = _coef(schedule, "posterior_mean_coef1", t, x0) * x0 \
-        + _coef(schedule, "posterior_mean_coef2", t, x0) * xt
-    return mean, _coef(schedule, "posterior_variance", t, x0)
+    mean = schedule.extract("posterior_mean_coef1", t, x0, x0.dim() - 1) * x0 \
+        + schedule.extract("posterior_mean_coef2", t, x0, x0.dim() - 1) * xt
+    return mean, schedule.extract("posterior_variance", t, x0, x0.dim() - 1)
 
 
 def predict_x0_from_eps(xt, t, eps, schedule):
     """Invert Eq. 1 for ``x_0`` given the predicted noise."""
-    abar = _coef(schedule, "alphas_cumprod", t, xt)
+    abar = schedule.extract("alphas_cumprod", t, xt, xt.dim() - 1)
     return (xt - (1 - abar).sqrt() * eps) / abar.sqrt()
 
 

@@ -8,10 +8,12 @@ Reference-code names: ``lambda0, lambda1, beta_tilde`` are its ``gamma0, gamma1,
 paper's ``gamma`` (perturbation scale) is its ``sigma_r`` / ``sigma_t`` (rotation / translation).
 """
 
+import math
 from dataclasses import dataclass
 
 import torch
 
+from .geometry import check_cloud_pair
 from .lie import se3_exp, se3_interpolate, se3_log, transform_points
 from .nets.base import Surrogate  # the contract only (torch, no minireg imports): no layer cycle
 from .schedules import NoiseSchedule, make_schedule
@@ -22,7 +24,8 @@ class DiffusionConfig:
     """The paper's settings (Sec. 4.1) as defaults.
 
     ``gamma_trans`` / ``gamma_rot`` override ``gamma`` for the translation (metres) and rotation
-    (radians) components of the noise; the reference code uses 0.03 units and 0.05 rad.
+    (radians) components of the noise; the reference code uses 0.03 units and 0.05 rad. The
+    functions below take the whole config as their ``gamma``.
     """
 
     schedule: str = "cosine"
@@ -35,19 +38,68 @@ class DiffusionConfig:
     def train_schedule(self) -> NoiseSchedule:
         return make_schedule(self.schedule, self.T)
 
-    def inference_schedule(self) -> NoiseSchedule:
-        """A fresh ``inference_steps``-step schedule of the same kind, as the paper does at test time."""
-        return make_schedule(self.schedule, self.inference_steps)
+    def inference_schedule(self, steps=None) -> NoiseSchedule:
+        """A fresh ``steps``-step schedule of the same kind (default ``inference_steps``), as the
+        paper builds at test time; the one way minireg makes an inference schedule."""
+        return make_schedule(self.schedule, self.inference_steps if steps is None else steps)
 
     def noise_scale(self):
-        return noise_scale(self.gamma, self.gamma_trans, self.gamma_rot)
+        """The ``(6,)`` float64 ``(gamma_trans x3, gamma_rot x3)`` that scales unit se(3) noise."""
+        return _noise_scale(self)
 
 
-def noise_scale(gamma=0.1, gamma_trans=None, gamma_rot=None):
-    """The 6-vector ``(gamma_trans x3, gamma_rot x3)`` that scales unit se(3) noise."""
-    gt = gamma if gamma_trans is None else gamma_trans
-    gr = gamma if gamma_rot is None else gamma_rot
-    return torch.tensor([gt] * 3 + [gr] * 3, dtype=torch.float64)
+@dataclass(frozen=True)
+class ReverseOptions:
+    """How :func:`register` runs the reverse process (Alg. 2).
+
+    Attributes:
+        deterministic: the mean of Eq. 12 (True) or a sample of Eq. 9 (False).
+        generator: the ``torch.Generator`` of the Eq. 9 noise (``None``: the global one).
+        gamma: the noise scale, anything :func:`q_sample` takes as ``gamma`` (a float, a
+            :class:`DiffusionConfig` or a 6-vector); used only when not ``deterministic``.
+        enable_grad: keep autograd on. Off by default: the loop runs under
+            ``torch.inference_mode`` (about a fifth less per-op overhead than ``no_grad``, most of
+            the bookkeeping's cost at batch 1) and returns ordinary tensors.
+    """
+
+    deterministic: bool = True
+    generator: torch.Generator | None = None
+    gamma: object = 0.1
+    enable_grad: bool = False
+
+
+def _noise_scale(gamma):
+    """``gamma`` as the ``(6,)`` float64 scale ``(trans x3, rot x3)`` of unit se(3) noise.
+
+    Args:
+        gamma: a real number (isotropic), a :class:`DiffusionConfig` (its ``gamma``, overridden
+            per component by ``gamma_trans`` metres / ``gamma_rot`` radians), or a 6-vector
+            (tensor, array or sequence) ordered ``(rho, phi)``.
+    Raises:
+        TypeError / ValueError naming ``gamma`` for anything else, or for negative or non-finite
+        scales.
+    """
+    if isinstance(gamma, bool):
+        raise TypeError(f"'gamma' must be a float, a DiffusionConfig or a 6-vector, got {gamma!r}")
+    if isinstance(gamma, DiffusionConfig):
+        gt = gamma.gamma if gamma.gamma_trans is None else gamma.gamma_trans
+        gr = gamma.gamma if gamma.gamma_rot is None else gamma.gamma_rot
+        values = [gt] * 3 + [gr] * 3
+    elif isinstance(gamma, (int, float)):
+        values = [gamma] * 6
+    else:
+        try:
+            values = torch.as_tensor(gamma, dtype=torch.float64, device="cpu")
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(f"'gamma' must be a float, a DiffusionConfig or a 6-vector, got "
+                            f"{type(gamma).__name__} {gamma!r}") from None
+        if values.shape not in ((), (6,)):
+            raise ValueError(f"'gamma' must be a float, a DiffusionConfig or a 6-vector, got "
+                             f"shape {tuple(values.shape)}: {gamma!r}")
+        values = values.expand(6).tolist()
+    if not all(math.isfinite(v) and v >= 0 for v in values):
+        raise ValueError(f"'gamma' scales must be finite and >= 0, got {values}")
+    return torch.tensor(values, dtype=torch.float64)
 
 
 def _noise(like, scale, generator):
@@ -55,36 +107,44 @@ def _noise(like, scale, generator):
     return eps.to(like.device) * scale.to(like.dtype).to(like.device)
 
 
-def q_sample(H0, t, schedule, gamma=0.1, generator=None, noise=None, gamma_trans=None,
-             gamma_rot=None):
+def q_sample(H0, t, schedule, gamma=0.1, generator=None, noise=None):
     """Diffuse ``H_0`` to ``H_t`` (Eq. 5-6): ``Exp(gamma sqrt(1 - alpha_bar_t) eps) F(sqrt(alpha_bar_t); H_0, I)``.
 
     Args:
         H0: ``(B, 4, 4)`` clean poses.
         t: ``(B,)`` integer times in ``0..T`` (or an int for the whole batch).
         schedule: a :class:`~minireg.schedules.NoiseSchedule`.
-        gamma: perturbation scale; ``gamma_trans`` (metres) / ``gamma_rot`` (radians) override it per
-            component.
+        gamma: perturbation scale: a float, a :class:`DiffusionConfig` (its ``gamma_trans``
+            metres / ``gamma_rot`` radians override its ``gamma`` per component) or a 6-vector.
         noise: optional unit ``(B, 6)`` eps ``(rho, phi)``; drawn when ``None``.
     Returns:
         ``(B, 4, 4)`` diffused poses ``H_t``.
     """
     t = torch.as_tensor(t).long().expand(H0.shape[:-2])
     abar = schedule.extract("alphas_cumprod", t, H0)
-    scale = noise_scale(gamma, gamma_trans, gamma_rot).to(H0)
+    scale = _noise_scale(gamma).to(H0)
     eps = _noise(H0, torch.ones(6, dtype=torch.float64), generator) if noise is None else noise
     perturbation = se3_exp((1 - abar).sqrt()[..., None] * scale * eps)  # Eq. 5, left factor
     return perturbation @ se3_interpolate(H0, abar.sqrt())  # Eq. 6 on the right
 
 
 def _coefficient(schedule, name, t, like):
-    """``schedule.<name>[t]``: a float for an int ``t``, a ``(B, 1)`` tensor for ``(B,)`` times."""
+    """``schedule.<name>[t]``: a float for an int ``t`` (the reverse loop's fast path), else a
+    ``(B, 1)`` tensor for ``(B,)`` times, to scale ``(B, 6)`` twists."""
     if isinstance(t, int):
         return schedule.value(name, t)
-    return schedule.extract(name, t, like)[..., None]
+    return schedule.extract(name, t, like, event_dims=1)
 
 
-def _posterior_twist(H0, Ht, t, schedule):
+def posterior_twist(H0, Ht, t, schedule):
+    """``lambda_0 Log H_0 + lambda_1 Log H_t``, the twist of Eq. 8's mean (no noise term).
+
+    Args:
+        H0, Ht: ``(B, 4, 4)`` poses.
+        t: an int or ``(B,)`` integer times.
+    Returns:
+        ``(B, 6)`` twists ``(rho, phi)``.
+    """
     lambda0 = _coefficient(schedule, "posterior_mean_coef1", t, Ht)
     lambda1 = _coefficient(schedule, "posterior_mean_coef2", t, Ht)
     log_H0, log_Ht = se3_log(torch.stack(torch.broadcast_tensors(H0, Ht)))  # one call for both
@@ -94,24 +154,23 @@ def _posterior_twist(H0, Ht, t, schedule):
 def posterior_mean(H0, Ht, t, schedule):
     """Mean of ``q(H_{t-1} | H_t, H_0)`` (Eq. 8): ``Exp(lambda_0 Log H_0 + lambda_1 Log H_t)``."""
     t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    return se3_exp(_posterior_twist(H0, Ht, t, schedule))
+    return se3_exp(posterior_twist(H0, Ht, t, schedule))
 
 
-def posterior_sample(H0, Ht, t, schedule, gamma=0.1, generator=None, gamma_trans=None,
-                     gamma_rot=None):
+def posterior_sample(H0, Ht, t, schedule, gamma=0.1, generator=None):
     """A draw from ``q(H_{t-1} | H_t, H_0)`` (Eq. 8).
 
     The noise ``sqrt(beta_tilde_t) eps`` is scaled by ``gamma`` like the forward noise (the
     diffusion then lives in se(3) divided by ``gamma``); ``gamma=1`` gives Eq. 8 literally.
+    ``gamma`` is a float, a :class:`DiffusionConfig` or a 6-vector, as in :func:`q_sample`.
     """
     t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    var = schedule.extract("posterior_variance", t, Ht)[..., None]
-    eps = _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot), generator)
-    return se3_exp(_posterior_twist(H0, Ht, t, schedule) + var.sqrt() * eps)
+    var = schedule.extract("posterior_variance", t, Ht, event_dims=1)
+    eps = _noise(Ht, _noise_scale(gamma), generator)
+    return se3_exp(posterior_twist(H0, Ht, t, schedule) + var.sqrt() * eps)
 
 
-def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=None, gamma=0.1,
-                 gamma_trans=None, gamma_rot=None):
+def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=None, gamma=0.1):
     """One reverse step ``H_t -> H_{t-1}`` from the surrogate's ``H_{t->0}`` (Alg. 2).
 
     ``H_0`` is estimated as ``f_theta(X_t, M) H_t`` (Eq. 11); the mean is Eq. 12. With
@@ -123,6 +182,7 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
         surrogate_pred: ``(B, 4, 4)`` predicted ``H_{t->0}``.
         Ht: ``(B, 4, 4)`` current poses.
         t: the time of ``Ht``: an int (as :func:`register` passes it), or a ``(B,)`` tensor.
+        gamma: a float, a :class:`DiffusionConfig` or a 6-vector (see :func:`q_sample`).
     """
     if isinstance(t, int):
         last = t == 1
@@ -132,26 +192,16 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
     H0_hat = surrogate_pred @ Ht  # Eq. 11
     if last:
         return H0_hat
-    twist = _posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
+    twist = posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
     if not deterministic:
         std = _coefficient(schedule, "posterior_variance", t, Ht) ** 0.5
-        eps = _noise(Ht, noise_scale(gamma, gamma_trans, gamma_rot), generator)
+        eps = _noise(Ht, _noise_scale(gamma), generator)
         twist = twist + eps * std  # Eq. 9
     return se3_exp(twist)
 
 
-def _check_clouds(source, model):
-    for name, x in (("source", source), ("model", model)):
-        if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 3 or x.shape[1] == 0:
-            shape = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
-            raise ValueError(f"register: '{name}' must be a non-empty (B, N, 3) tensor, got {shape}")
-    if source.shape[0] != model.shape[0]:
-        raise ValueError(f"register: batch sizes differ: source {source.shape[0]}, model {model.shape[0]}")
-
-
-def register(surrogate, source, model, schedule, steps=None, deterministic=True,
-             return_trajectory=False, generator=None, gamma=0.1, gamma_trans=None,
-             gamma_rot=None, enable_grad=False, surrogate_kwargs=None):
+def register(surrogate, source, model, schedule, steps=None, return_trajectory=False,
+             options=None, surrogate_kwargs=None):
     """Register ``source`` to ``model`` by the reverse process from the identity (Alg. 2).
 
     Args:
@@ -162,22 +212,25 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
             ``reverse_kwargs(steps)``; any other callable is simply called.
         source: ``(B, N, 3)`` centred source clouds (metres).
         model: ``(B, M, 3)`` model clouds (metres).
-        schedule: the *inference* schedule (the paper builds a fresh 5-step cosine schedule).
+        schedule: the *inference* schedule (the paper builds a fresh 5-step cosine schedule,
+            :meth:`DiffusionConfig.inference_schedule`).
         steps: if given and smaller than ``schedule.T``, runs on ``schedule.respace(steps)``.
-        deterministic: the mean of Eq. 12 (True) or a sample of Eq. 9 (False).
         return_trajectory: also return ``(steps + 1, B, 4, 4)``, ``H_T`` (identity) first.
-        enable_grad: keep autograd on. Off by default: the loop runs under
-            ``torch.inference_mode`` (about a fifth less per-op overhead than ``no_grad``, most of
-            the bookkeeping's cost at batch 1) and returns ordinary tensors.
+        options: a :class:`ReverseOptions` (deterministic or sampled, its generator and noise
+            scale, autograd); default ``ReverseOptions()``: the deterministic mean, no autograd.
         surrogate_kwargs: keyword arguments for every surrogate call; default: a Surrogate's
             ``reverse_kwargs(steps)`` (e.g. RPMNet's ``num_iter``).
     Returns:
         ``(B, 4, 4)`` estimated ``H_0``, or ``(H_0, trajectory)``.
     """
-    _check_clouds(source, model)
+    check_cloud_pair(source, model, "register")
+    options = ReverseOptions() if options is None else options
+    if not isinstance(options, ReverseOptions):
+        raise TypeError(f"register: 'options' must be a ReverseOptions, got {type(options).__name__}")
     if steps is not None:
         schedule = schedule.respace(steps)
-    with torch.enable_grad() if enable_grad else torch.inference_mode():
+    scale = None if options.deterministic else _noise_scale(options.gamma)  # once, not per step
+    with torch.enable_grad() if options.enable_grad else torch.inference_mode():
         H = torch.eye(4, dtype=source.dtype, device=source.device).expand(source.shape[0], 4, 4)
         kwargs = {}
         if isinstance(surrogate, Surrogate):
@@ -188,11 +241,10 @@ def register(surrogate, source, model, schedule, steps=None, deterministic=True,
         trajectory = [H]
         for t in range(schedule.T, 0, -1):
             pred = surrogate(transform_points(H, source), model, **kwargs)  # X_t = T(X, H_t)
-            H = reverse_step(pred, H, t, schedule, deterministic, generator, gamma, gamma_trans,
-                             gamma_rot)
+            H = reverse_step(pred, H, t, schedule, options.deterministic, options.generator, scale)
             trajectory.append(H)
         trajectory = torch.stack(trajectory) if return_trajectory else None
-    if not enable_grad:  # a clone outside inference mode is an ordinary tensor again
+    if not options.enable_grad:  # a clone outside inference mode is an ordinary tensor again
         H = H.clone()
         trajectory = trajectory.clone() if return_trajectory else None
     return (H, trajectory) if return_trajectory else H

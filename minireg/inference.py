@@ -7,18 +7,17 @@ A *method* is ``method(source (N, 3) or (B, N, 3), model (M, 3) or (B, M, 3)) ->
 import json
 import numbers
 import pickle
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
-from .diffusion import DiffusionConfig, register
+from .diffusion import DiffusionConfig, ReverseOptions, register
 from .nets import build_surrogate
-from .schedules import make_schedule
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-#: Shipped checkpoints, by the row names of the paper's Table 1.
-SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNet": "diff-rpmnet"}
+#: The Table 1 / Table 2 recipes, now in :mod:`minireg.experiments`; still importable from here.
+_EXPERIMENTS = ("SHIPPED", "card_points", "shipped_methods", "ablation_methods")
 
 
 class Registrar:
@@ -55,7 +54,7 @@ class Registrar:
         self.steps = steps
         self.deterministic = deterministic
         self.generator = torch.Generator().manual_seed(seed)
-        self.schedule = make_schedule(self.diffusion.schedule, steps)
+        self.schedule = self.diffusion.inference_schedule(steps)
 
     def __call__(self, source, model, return_trajectory=False):
         p = next(self.net.parameters())
@@ -67,11 +66,9 @@ class Registrar:
         if single:
             source, model = source[None], model[None]
         source, model = source[:, :self.n_source], model[:, :self.n_model]
-        out = register(self.net, source, model, self.schedule,
-                       deterministic=self.deterministic, return_trajectory=return_trajectory,
-                       generator=self.generator, gamma=self.diffusion.gamma,
-                       gamma_trans=self.diffusion.gamma_trans, gamma_rot=self.diffusion.gamma_rot,
-                       surrogate_kwargs=self.surrogate_kwargs)
+        options = ReverseOptions(self.deterministic, self.generator, self.diffusion)
+        out = register(self.net, source, model, self.schedule, return_trajectory=return_trajectory,
+                       options=options, surrogate_kwargs=self.surrogate_kwargs)
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out
@@ -101,13 +98,6 @@ def _as_cloud(points, name, like):
     if points.dim() not in (2, 3) or points.shape[-1] != 3:
         raise ValueError(f"'{name}' must have shape (N, 3) or (B, N, 3), got {tuple(points.shape)}")
     return points.to(like)
-
-
-def card_points(card):
-    """``{"n_source", "n_model"}`` a checkpoint is evaluated with: its card's ``inference_points``
-    (chosen on the validation render) if it has them, else the points it was trained with."""
-    pts = card.get("inference_points") or card.get("points") or {}
-    return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
 #: What :func:`save_checkpoint` writes into the ``.pt`` file.
@@ -228,60 +218,12 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
     return net.to(device).eval(), diffusion, _read_card(path.with_suffix(".json"))
 
 
-def shipped_methods(names=None, steps=None, folder=""):
-    """Methods for the shipped checkpoints present, keyed by Table 1 row name.
+def __getattr__(name):
+    """``from minireg.inference import shipped_methods`` (and the rest of :data:`_EXPERIMENTS`)
+    keeps working: the recipes moved up to :mod:`minireg.experiments`, which imports this module,
+    so they are looked up on first use rather than imported here."""
+    if name in _EXPERIMENTS:
+        from . import experiments
 
-    ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
-    plain rows make one network call. Each uses the points of :func:`card_points`. Missing
-    checkpoints are skipped and listed in the returned ``missing`` list.
-
-    Args:
-        folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
-            :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
-    """
-    methods, missing = {}, []
-    for row, stem in SHIPPED.items():
-        if names and row not in names:
-            continue
-        ckpt = f"{folder}/{stem}" if folder else stem
-        if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
-            missing.append(row)
-            continue
-        net, diffusion, card = load_checkpoint(ckpt)
-        n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
-        methods[row] = Registrar(net, diffusion, steps=n, **card_points(card))
-    return methods, missing
-
-
-def ablation_methods(model="dcp", block="top", seed=0):
-    """Methods for one block of the paper's Table 2, from the shipped checkpoints.
-
-    Blocks: ``"top"`` (plain / +DiffAug (one step) / +DiffAug+Rev. (reverse process)),
-    ``"inference"`` (random vs deterministic reverse process), ``"steps"`` (1..5 reverse steps,
-    the paper's Fig. 3), ``"schedule"`` (a fresh cosine vs linear inference schedule) and, for
-    RPMNet, ``"inner"`` (its inner iterations per reverse step).
-    """
-    label = {"dcp": "DCP", "rpmnet": "RPMNet"}[model]
-    diff_net, diffusion, card = load_checkpoint(f"diff-{model}")
-    kw = {**card_points(card), "seed": seed}
-    steps = diffusion.inference_steps
-    if block == "top":
-        plain_net, plain_diffusion, plain_card = load_checkpoint(model)
-        return {label: Registrar(plain_net, plain_diffusion, 1, **card_points(plain_card)),
-                f"{label}+DiffAug": Registrar(diff_net, diffusion, 1, **kw),
-                f"{label}+DiffAug+Rev.": Registrar(diff_net, diffusion, steps, **kw)}
-    if block == "inference":
-        return {"Random infer.": Registrar(diff_net, diffusion, steps, deterministic=False, **kw),
-                "Deterministic infer.": Registrar(diff_net, diffusion, steps, **kw)}
-    if block == "steps":
-        return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw)
-                for n in range(1, steps + 1)}
-    if block == "schedule":
-        return {f"{s.capitalize()} schedule": Registrar(diff_net, replace(diffusion, schedule=s),
-                                                        steps, **kw)
-                for s in ("linear", "cosine")}
-    if block == "inner":
-        return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
-                                                 surrogate_kwargs={"num_iter": k}, **kw)
-                for k in (1, 2, 3, 5)}
-    raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule or inner")
+        return getattr(experiments, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -2,7 +2,8 @@
 
 import torch
 
-from .lie import se3_log, transform_points
+from .diffusion import posterior_twist
+from .lie import transform_points
 
 
 def surrogate_l1_loss(H_pred, H_true, points):
@@ -32,11 +33,8 @@ def denoising_matching_loss(H_pred, H0, Ht, t, schedule):
         t: ``(B,)`` or int times.
     """
     t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    lambda0 = schedule.extract("posterior_mean_coef1", t, Ht)[..., None]
-    lambda1 = schedule.extract("posterior_mean_coef2", t, Ht)[..., None]
-    log_Ht = se3_log(Ht)
-    target = lambda0 * se3_log(H0) + lambda1 * log_Ht
-    mean = lambda0 * se3_log(H_pred @ Ht) + lambda1 * log_Ht  # Log(mu_theta), Eq. 12
+    target = posterior_twist(H0, Ht, t, schedule)  # Eq. 8's mean
+    mean = posterior_twist(H_pred @ Ht, Ht, t, schedule)  # Log(mu_theta), Eq. 12
     return (target - mean).abs().sum(-1).mean()
 
 

@@ -101,18 +101,23 @@ class NoiseSchedule:
             raise ValueError(f"{fn}: unknown coefficient {name!r}; choose one of {COEFFICIENTS}")
         return getattr(self, name)
 
-    def extract(self, name, t, like):
-        """``getattr(self, name)[t]`` as ``like``'s dtype/device, shaped ``t.shape``.
+    def extract(self, name, t, like, event_dims=0):
+        """``getattr(self, name)[t]`` as ``like``'s dtype/device, shaped ``t.shape + (1,) * event_dims``.
+
+        The one tensor reader of the coefficients (:meth:`value` is its float fast path).
 
         Args:
             name: one of ``COEFFICIENTS``, e.g. ``"alphas_cumprod"``.
             t: int or integer array / tensor of time indices in ``0..T`` (floats and bools raise).
             like: tensor whose dtype and device the result takes.
+            event_dims: trailing singleton dimensions, so that ``(B,)`` times scale ``(B, D)``
+                vectors (``event_dims=1``) or ``(B, C, D)`` tensors (``2``).
         """
         t = _time_indices(t, "extract")
         if (t < 0).any() or (t > self.T).any():
             raise ValueError(f"time index t must lie in 0..{self.T}, got {t.tolist()}")
-        return self._coefficient(name, "extract")[t].to(dtype=like.dtype, device=like.device)
+        values = self._coefficient(name, "extract")[t].to(dtype=like.dtype, device=like.device)
+        return values.reshape(values.shape + (1,) * event_dims)
 
     def value(self, name, t):
         """``getattr(self, name)[t]`` as a float, for one integer time ``t`` in ``0..T`` (how the

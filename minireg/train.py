@@ -108,10 +108,8 @@ def training_inputs(batch, config, schedule, generator=None):
     source, H0 = batch["source"], batch["H0"]
     if config.mode == "plain":
         return source, H0
-    d = config.diffusion
     t = torch.randint(1, schedule.T + 1, (H0.shape[0],), generator=generator)
-    Ht = q_sample(H0, t, schedule, d.gamma, generator, gamma_trans=d.gamma_trans,
-                  gamma_rot=d.gamma_rot)
+    Ht = q_sample(H0, t, schedule, config.diffusion, generator)
     return transform_points(Ht, source), H0 @ se3_inverse(Ht)
 
 

@@ -5,7 +5,8 @@ import pytest
 
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
-from minireg.inference import CHECKPOINT_DIR, SHIPPED
+from minireg.experiments import SHIPPED
+from minireg.inference import CHECKPOINT_DIR
 
 
 def test_help_lists_the_commands():

@@ -4,6 +4,7 @@ import torch
 from minireg import ddpm
 from minireg.diffusion import (
     DiffusionConfig,
+    ReverseOptions,
     posterior_mean,
     posterior_sample,
     q_sample,
@@ -56,7 +57,8 @@ def test_noise_statistics_and_per_component_scales():
     n = 20_000
     H0 = torch.eye(4).repeat(n, 1, 1)
     t = torch.full((n,), 120)
-    Ht = q_sample(H0, t, s, gamma_trans=0.03, gamma_rot=0.05, generator=torch.Generator().manual_seed(3))
+    config = DiffusionConfig(gamma_trans=0.03, gamma_rot=0.05)
+    Ht = q_sample(H0, t, s, gamma=config, generator=torch.Generator().manual_seed(3))
     std = se3_log(Ht).std(0)
     expect = (1 - s.alphas_cumprod[120]).sqrt().item() * torch.tensor([0.03] * 3 + [0.05] * 3)
     torch.testing.assert_close(std, expect, rtol=0.03, atol=0)
@@ -126,8 +128,8 @@ def test_register_with_oracle_recovers_H0(steps, deterministic):
     source = 0.1 * torch.randn(32, 200, 3, generator=g)
     model = transform_points(H0, source)
     H, traj = register(OracleSurrogate(source, H0), source, model, cosine_schedule(steps),
-                       deterministic=deterministic, return_trajectory=True,
-                       generator=torch.Generator().manual_seed(0))
+                       return_trajectory=True,
+                       options=ReverseOptions(deterministic, torch.Generator().manual_seed(0)))
     assert traj.shape == (steps + 1, 32, 4, 4)
     torch.testing.assert_close(traj[0], torch.eye(4).expand(32, 4, 4))
     assert (H - H0).abs().max() < 1e-5
@@ -138,7 +140,7 @@ def test_register_keeps_autograd_when_asked():
     source = 0.1 * torch.randn(2, 50, 3, generator=torch.Generator().manual_seed(3))
     pose = torch.zeros(2, 6, requires_grad=True)
     H = register(lambda X_t, model: se3_exp(pose), source, source, cosine_schedule(3),
-                 enable_grad=True)
+                 options=ReverseOptions(enable_grad=True))
     H.sum().backward()
     assert pose.grad is not None and torch.isfinite(pose.grad).all()
 
@@ -180,12 +182,55 @@ def test_register_rejects_bad_clouds():
         register(lambda x, m: None, torch.zeros(2, 5, 3), torch.zeros(2, 5), s)
     with pytest.raises(ValueError, match="batch sizes"):
         register(lambda x, m: None, torch.zeros(2, 5, 3), torch.zeros(3, 5, 3), s)
+    with pytest.raises(TypeError, match="register: 'model' must be a torch.Tensor"):
+        register(lambda x, m: None, torch.zeros(2, 5, 3), [[0.0, 0.0, 0.0]], s)
+    with pytest.raises(ValueError, match="'source' must be a floating-point"):
+        register(lambda x, m: None, torch.zeros(2, 5, 3, dtype=torch.long), torch.zeros(2, 5, 3), s)
+    with pytest.raises(TypeError, match="'options' must be a ReverseOptions"):
+        register(lambda x, m: None, torch.zeros(2, 5, 3), torch.zeros(2, 5, 3), s, options=True)
+
+
+def test_every_form_of_gamma_gives_the_same_draw():
+    s, H0 = cosine_schedule(50), _poses(8)
+    t, eps = torch.full((8,), 30), torch.randn(8, 6, generator=torch.Generator().manual_seed(1))
+    config = DiffusionConfig(gamma=0.1, gamma_trans=0.025)
+    vector = torch.tensor([0.025] * 3 + [0.1] * 3)
+    expect = q_sample(H0, t, s, gamma=vector, noise=eps)
+    torch.testing.assert_close(q_sample(H0, t, s, gamma=config, noise=eps), expect, rtol=0, atol=0)
+    torch.testing.assert_close(q_sample(H0, t, s, gamma=vector.tolist(), noise=eps), expect)
+    torch.testing.assert_close(q_sample(H0, t, s, gamma=0.1, noise=eps),
+                               q_sample(H0, t, s, gamma=[0.1] * 6, noise=eps), rtol=0, atol=0)
+    assert config.noise_scale().tolist() == [0.025] * 3 + [0.1] * 3
+    g = [torch.Generator().manual_seed(2) for _ in range(2)]
+    torch.testing.assert_close(posterior_sample(H0, H0, 4, s, config, g[0]),
+                               posterior_sample(H0, H0, 4, s, vector.double(), g[1]))
+
+
+@pytest.mark.parametrize("bad, error, match", [
+    ("0.1", TypeError, "'gamma' must be a float, a DiffusionConfig or a 6-vector"),
+    (True, TypeError, "'gamma' must be a float"),
+    ([0.1, 0.1], ValueError, r"shape \(2,\)"),
+    (torch.ones(2, 6), ValueError, r"shape \(2, 6\)"),
+    (-0.1, ValueError, "finite and >= 0"),
+    (float("nan"), ValueError, "finite and >= 0"),
+    (DiffusionConfig(gamma_rot=float("inf")), ValueError, "finite and >= 0"),
+])
+def test_bad_gamma_is_named(bad, error, match):
+    s, H0 = cosine_schedule(5), _poses(2)
+    with pytest.raises(error, match=match):
+        q_sample(H0, 3, s, gamma=bad)
+    with pytest.raises(error, match=match):
+        reverse_step(H0, H0, 3, s, deterministic=False, gamma=bad)
+    with pytest.raises(error, match=match):
+        register(lambda x, m: H0, torch.zeros(2, 5, 3), torch.zeros(2, 5, 3), s,
+                 options=ReverseOptions(deterministic=False, gamma=bad))
 
 
 def test_config_defaults_are_the_papers():
     c = DiffusionConfig()
     assert (c.schedule, c.T, c.gamma, c.inference_steps) == ("cosine", 200, 0.1, 5)
     assert c.train_schedule().T == 200 and c.inference_schedule().T == 5
+    assert c.inference_schedule(3).name == "cosine3"
 
 
 def test_procrustes_recovers_a_known_transform():

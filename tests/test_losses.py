@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from minireg.diffusion import q_sample
-from minireg.lie import random_se3, se3_exp, se3_inverse, transform_points
+from minireg.lie import random_se3, se3_exp, se3_inverse, se3_log, transform_points
 from minireg.losses import correspondence_loss, denoising_matching_loss, surrogate_l1_loss
 from minireg.schedules import cosine_schedule
 
@@ -17,6 +17,19 @@ def test_l1_point_loss_matches_eq13_by_hand():
         torch.stack([(Ht[b, :3, :3] @ X[b, i] + Ht[b, :3, 3] - Hp[b, :3, :3] @ X[b, i] - Hp[b, :3, 3])
                      .abs().sum() for i in range(7)]).mean() for b in range(3)]).mean()
     torch.testing.assert_close(surrogate_l1_loss(Hp, Ht, X), by_hand)
+
+
+def test_denoising_matching_loss_is_eq10_by_hand():
+    s, g = cosine_schedule(50), torch.Generator().manual_seed(2)
+    H0, Ht, pred = (random_se3(6, trans_scale=0.05, generator=g) for _ in range(3))
+    t = torch.tensor([1, 2, 10, 25, 49, 50])
+    l0, l1 = s.posterior_mean_coef1[t, None].float(), s.posterior_mean_coef2[t, None].float()
+    target = l0 * se3_log(H0) + l1 * se3_log(Ht)
+    mean = l0 * se3_log(pred @ Ht) + l1 * se3_log(Ht)
+    by_hand = (target - mean).abs().sum(-1).mean()
+    torch.testing.assert_close(denoising_matching_loss(pred, H0, Ht, t, s), by_hand)
+    torch.testing.assert_close(denoising_matching_loss(pred, H0, Ht, 10, s),  # one int t
+                               denoising_matching_loss(pred, H0, Ht, torch.full((6,), 10), s))
 
 
 def test_losses_vanish_together_and_rank_predictions_alike():

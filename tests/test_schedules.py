@@ -56,6 +56,8 @@ def test_extract_casts_and_validates():
     with pytest.raises(ValueError, match="0..10"):
         s.extract("betas", 11, like)
     assert s.value("alphas_cumprod", 10) == float(s.alphas_cumprod[10])  # one int t: a float
+    wide = s.extract("alphas_cumprod", torch.tensor([0, 10]), like, event_dims=2)
+    assert wide.shape == (2, 1, 1) and wide.reshape(-1).tolist() == v.tolist()
     for bad in (11, -1):  # a negative index would wrap silently
         with pytest.raises(ValueError, match="0..10"):
             s.value("betas", bad)

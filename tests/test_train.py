@@ -9,14 +9,8 @@ import pytest
 import torch
 
 from minireg.diffusion import DiffusionConfig
-from minireg.inference import (
-    CHECKPOINT_DIR,
-    Registrar,
-    card_points,
-    load_checkpoint,
-    save_checkpoint,
-    shipped_methods,
-)
+from minireg.experiments import card_points, shipped_methods
+from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
 from minireg.lie import random_se3, transform_points
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import build_surrogate

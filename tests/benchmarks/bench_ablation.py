@@ -19,7 +19,7 @@ import torch
 
 from minireg.data.synthetic import MINIREG_SYNTH, MINIREG_SYNTH_VAL, load_minireg_synth
 from minireg.evaluate import evaluate, table
-from minireg.inference import ablation_methods
+from minireg.experiments import ablation_methods
 
 
 def main():

@@ -1,0 +1,239 @@
+"""The paper's experiments as recipes: the methods of Table 1 and Table 2, checkpoint cards, the
+paired-bootstrap comparison line and the classical baselines' grid search.
+
+Library layers below this one (:mod:`minireg.inference`, :mod:`minireg.baselines`,
+:mod:`minireg.evaluate`) know nothing of tables; :mod:`minireg.cli` only parses flags and calls the
+functions here, which a notebook can call too.
+"""
+
+import itertools
+import json
+from dataclasses import replace
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .evaluate import evaluate
+from .inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+
+#: Shipped checkpoints, by the row names of the paper's Table 1.
+SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNet": "diff-rpmnet"}
+
+
+# ---- Table 1 and Table 2: which registrars run ------------------------------------------------
+
+def card_points(card):
+    """``{"n_source", "n_model"}`` a checkpoint is evaluated with: its card's ``inference_points``
+    (chosen on the validation render) if it has them, else the points it was trained with."""
+    pts = card.get("inference_points") or card.get("points") or {}
+    return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
+
+
+def shipped_methods(names=None, steps=None, folder=""):
+    """Methods for the shipped checkpoints present, keyed by Table 1 row name.
+
+    ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
+    plain rows make one network call. Each uses the points of :func:`card_points`. Missing
+    checkpoints are skipped and listed in the returned ``missing`` list.
+
+    Args:
+        folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
+            :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
+    """
+    methods, missing = {}, []
+    for row, stem in SHIPPED.items():
+        if names and row not in names:
+            continue
+        ckpt = f"{folder}/{stem}" if folder else stem
+        if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
+            missing.append(row)
+            continue
+        net, diffusion, card = load_checkpoint(ckpt)
+        n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
+        methods[row] = Registrar(net, diffusion, steps=n, **card_points(card))
+    return methods, missing
+
+
+def table1_methods(names=None, folder="", baselines=True):
+    """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
+
+    Args:
+        names: row names to keep (``None``: all).
+        folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
+        baselines: add the classical rows (skipped, with a note, when Open3D is missing).
+    Returns:
+        ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
+    """
+    methods, missing = shipped_methods(names, folder=folder)
+    notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
+    if baselines:
+        from .baselines import classical_methods  # imports Open3D, which prints in Jupyter
+
+        try:
+            classical = classical_methods()
+        except ImportError as e:
+            notes.append(f"note: classical baselines skipped: {e}")
+            classical = {}
+        methods.update({k: v for k, v in classical.items() if not names or k in names})
+    return methods, notes
+
+
+def ablation_methods(model="dcp", block="top", seed=0):
+    """Methods for one block of the paper's Table 2, from the shipped checkpoints.
+
+    Blocks: ``"top"`` (plain / +DiffAug (one step) / +DiffAug+Rev. (reverse process)),
+    ``"inference"`` (random vs deterministic reverse process), ``"steps"`` (1..5 reverse steps,
+    the paper's Fig. 3), ``"schedule"`` (a fresh cosine vs linear inference schedule) and, for
+    RPMNet, ``"inner"`` (its inner iterations per reverse step).
+    """
+    label = {"dcp": "DCP", "rpmnet": "RPMNet"}[model]
+    diff_net, diffusion, card = load_checkpoint(f"diff-{model}")
+    kw = {**card_points(card), "seed": seed}
+    steps = diffusion.inference_steps
+    if block == "top":
+        plain_net, plain_diffusion, plain_card = load_checkpoint(model)
+        return {label: Registrar(plain_net, plain_diffusion, 1, **card_points(plain_card)),
+                f"{label}+DiffAug": Registrar(diff_net, diffusion, 1, **kw),
+                f"{label}+DiffAug+Rev.": Registrar(diff_net, diffusion, steps, **kw)}
+    if block == "inference":
+        return {"Random infer.": Registrar(diff_net, diffusion, steps, deterministic=False, **kw),
+                "Deterministic infer.": Registrar(diff_net, diffusion, steps, **kw)}
+    if block == "steps":
+        return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw)
+                for n in range(1, steps + 1)}
+    if block == "schedule":
+        return {f"{s.capitalize()} schedule": Registrar(diff_net, replace(diffusion, schedule=s),
+                                                        steps, **kw)
+                for s in ("linear", "cosine")}
+    if block == "inner":
+        return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
+                                                 surrogate_kwargs={"num_iter": k}, **kw)
+                for k in (1, 2, 3, 5)}
+    raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule or inner")
+
+
+# ---- reading a Table 1 result -----------------------------------------------------------------
+
+def paired_line(result, plain, diff):
+    """How the ``Diff-`` row differs from its plain row at 5 deg and 1 cm, on the same pairs."""
+    parts = []
+    for field, threshold, unit in (("re_deg", 5, " deg"), ("te_cm", 1, " cm")):
+        b = result.paired_bootstrap(plain, diff, field, threshold)
+        parts.append(f"{threshold}{unit} {b['diff']:+.2f} ({b['low']:+.2f}..{b['high']:+.2f}; "
+                     f"{b['only_b']} pairs gained, {b['only_a']} lost)")
+    return f"{diff} vs {plain}, 95% paired-bootstrap interval: " + ", ".join(parts)
+
+
+def paired_lines(result):
+    """:func:`paired_line` for each plain row whose ``Diff-`` row ran too (DCP, then RPMNet)."""
+    return [paired_line(result, plain, f"Diff-{plain}") for plain in ("DCP", "RPMNet")
+            if {plain, f"Diff-{plain}"} <= set(result.methods)]
+
+
+# ---- checkpoint cards ---------------------------------------------------------------------------
+
+def checkpoint_card(name, net, config, log, data, points, machine, command):
+    """The JSON card of a trained checkpoint (test metrics are added by :func:`update_cards`).
+
+    Args:
+        name: the checkpoint's name (its file stem).
+        net: the trained network.
+        config: its :class:`~minireg.train.TrainConfig`.
+        log: what :func:`~minireg.train.train` returned beside the network.
+        data: ``{"dataset", "split", "pairs"}`` it was trained on.
+        points: ``{"n_source", "n_model"}`` per training pair (``None``: all).
+        machine: where it was trained, in words.
+        command: the command line that trained it.
+    """
+    return {
+        "name": name, "model": config.model, "mode": config.mode,
+        "parameters": sum(p.numel() for p in net.parameters()),
+        "net_config": net.config(), "train_config": log["config"], "data": data,
+        "points": points, "epochs_completed": len(log["epochs"]),
+        "final_loss": log["epochs"][-1]["loss"], "wall_minutes": round(log["wall_s"] / 60, 2),
+        "machine": machine, "command": command,
+    }
+
+
+def export_checkpoint(path, net, config, log, data, points, command):
+    """Save a shipped-style checkpoint at ``path`` (a :class:`~pathlib.Path` ending ``.pt``) with
+    its :func:`checkpoint_card` next to it; returns the card."""
+    import platform
+
+    machine = f"{platform.machine()}, {log['threads']} torch threads, torch {log['torch']}"
+    card = checkpoint_card(path.stem, net, config, log, data, points, machine, command)
+    save_checkpoint(path, net, config.model, config.diffusion, card)
+    return card
+
+
+def update_cards(result, dataset, n_pairs, folder=""):
+    """Write each shipped checkpoint's test metrics from ``result`` into its JSON card.
+
+    Args:
+        result: an :class:`~minireg.evaluate.EvalResult` with Table 1 row names.
+        dataset: the test set, in words.
+        n_pairs: how many test pairs ran.
+        folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
+    Returns:
+        the paths of the cards written.
+    """
+    written = []
+    for row, ckpt in SHIPPED.items():
+        if row not in result.methods:
+            continue
+        path = CHECKPOINT_DIR / folder / f"{ckpt}.json"
+        card = json.loads(path.read_text())
+        s = result.summary(row)
+        card["test_metrics"] = {"dataset": dataset, "split": "test", "pairs": n_pairs,
+                                **{k: round(v, 4) for k, v in s.items() if isinstance(v, float)}}
+        path.write_text(json.dumps(card, indent=1) + "\n")
+        written.append(path)
+    return written
+
+
+# ---- the classical baselines' defaults ----------------------------------------------------------
+
+def _score(result):
+    """Mean over methods of the mean of the four Table 1 fractions (5/10 deg, 1/2 cm)."""
+    keys = ("re_5deg", "re_10deg", "te_1cm", "te_2cm")
+    return float(np.mean([np.mean([s[k] for k in keys]) for s in result.summaries().values()]))
+
+
+def tune_baselines(samples_val, stages=None, base=None, progress=False):
+    """Grid-search the voxel / radius / gate parameters on a validation split.
+
+    Each stage is ``(grid, methods)``: every combination of ``grid`` (``{field: values}`` over
+    :class:`~minireg.baselines.BaselineConfig` fields) is scored by running ``methods`` (names
+    from :func:`~minireg.baselines.classical_methods`) on ``samples_val``; the score is the mean,
+    over the methods and the four Table 1 thresholds (5 and 10 deg, 1 and 2 cm, Euclidean TE of
+    H0), of the fraction of samples below threshold. The best setting (ties: the earlier one)
+    seeds the next stage.
+
+    Args:
+        samples_val: sequence of sample dicts (``source``, ``model``, ``H0``,
+            ``source_centroid``, ...), a validation split (never the test split).
+        stages: the search; ``None``: :data:`~minireg.baselines.TUNING_STAGES` (what chose the
+            defaults).
+        base: starting config (default ``BaselineConfig()``).
+        progress: a progress bar over each stage's grid.
+    Returns:
+        ``(best_config, log)``; ``log`` lists ``{"stage", "settings", "score"}`` in search order.
+    """
+    from .baselines import TUNING_STAGES, BaselineConfig, classical_methods  # see table1_methods
+
+    classical_methods()  # raises the ImportError that says how to install Open3D
+    best = base or BaselineConfig()
+    log = []
+    for stage, (grid, methods) in enumerate(TUNING_STAGES if stages is None else stages):
+        keys, top = list(grid), (-1.0, best)
+        combos = list(itertools.product(*grid.values()))
+        for values in tqdm(combos, desc=f"stage {stage}", leave=False, disable=not progress):
+            settings = dict(zip(keys, values, strict=True))
+            cfg = replace(best, **settings)
+            chosen = {k: v for k, v in classical_methods(cfg).items() if k in methods}
+            score = _score(evaluate(chosen, samples_val, progress=False, warmup=0))
+            log.append({"stage": stage, "settings": settings, "score": score})
+            if score > top[0]:
+                top = (score, cfg)
+        best = top[1]
+    return best, log

@@ -1,0 +1,92 @@
+"""Tests for minireg.experiments: the Table 1 / Table 2 recipes, cards and the paired line."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from minireg import experiments, inference
+from minireg.diffusion import DiffusionConfig
+from minireg.nets import build_surrogate
+from minireg.train import TrainConfig
+
+
+def test_recipes_stay_importable_from_inference():
+    from minireg.inference import SHIPPED, ablation_methods, card_points, shipped_methods
+
+    assert SHIPPED is experiments.SHIPPED and card_points is experiments.card_points
+    assert (shipped_methods, ablation_methods) == (experiments.shipped_methods,
+                                                   experiments.ablation_methods)
+    with pytest.raises(AttributeError, match="no attribute 'no_such_recipe'"):
+        inference.no_such_recipe  # noqa: B018
+
+
+@pytest.mark.parametrize("module, absent", [
+    ("minireg.baselines", "minireg.evaluate minireg.experiments"),
+    ("minireg.inference", "minireg.experiments minireg.baselines"),
+    ("minireg.experiments", "minireg.baselines open3d"),  # Open3D prints a banner in Jupyter
+])
+def test_layers_import_only_what_they_need(module, absent):
+    code = f"import sys, {module}; print([m for m in {absent.split()} if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_missing_checkpoints_are_listed_not_dropped(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False)
+    assert methods == {} and notes == ["note: no shipped checkpoint for DCP, Diff-DCP"]
+
+
+def test_unknown_ablation_block_is_named():
+    if not (inference.CHECKPOINT_DIR / "diff-dcp.pt").exists():
+        pytest.skip("checkpoints not shipped")
+    with pytest.raises(ValueError, match="unknown block 'nope'"):
+        experiments.ablation_methods("dcp", "nope")
+
+
+class _Result:
+    """The two EvalResult pieces the recipes read: methods, summaries and paired bootstraps."""
+
+    def __init__(self, methods):
+        self.methods = methods
+
+    def summary(self, row):
+        return {"re_5deg": 0.123456, "te_1cm": 0.5, "n": 3}
+
+    def paired_bootstrap(self, a, b, name, threshold):
+        return {"diff": 0.1, "low": -0.05, "high": 0.25, "only_a": 1, "only_b": 2}
+
+
+def test_paired_lines_only_for_rows_that_ran_in_pairs():
+    lines = experiments.paired_lines(_Result(["DCP", "Diff-DCP", "RPMNet"]))
+    part = "+0.10 (-0.05..+0.25; 2 pairs gained, 1 lost)"
+    assert lines == [f"Diff-DCP vs DCP, 95% paired-bootstrap interval: 5 deg {part}, 1 cm {part}"]
+    assert experiments.paired_lines(_Result(["Diff-RPMNet"])) == []
+
+
+def test_update_cards_writes_the_metrics_of_the_rows_that_ran(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    (tmp_path / "dcp.json").write_text(json.dumps({"name": "dcp"}))
+    written = experiments.update_cards(_Result(["DCP", "ICP"]), "minireg-synth", 3)
+    assert written == [tmp_path / "dcp.json"]
+    card = json.loads(written[0].read_text())
+    assert card == {"name": "dcp", "test_metrics": {"dataset": "minireg-synth", "split": "test",
+                                                    "pairs": 3, "re_5deg": 0.1235, "te_1cm": 0.5}}
+
+
+def test_exported_checkpoint_loads_with_its_card(tmp_path):
+    net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    config = TrainConfig(model="dcp", mode="diffusion", diffusion=DiffusionConfig(gamma_trans=0.02))
+    log = {"config": {"epochs": 1}, "epochs": [{"loss": 0.5}], "wall_s": 90.0, "threads": 1,
+           "torch": torch.__version__}
+    data, points = {"dataset": "synth", "split": "train", "pairs": 4}, {"n_source": 8, "n_model": None}
+    card = experiments.export_checkpoint(tmp_path / "mine.pt", net, config, log, data, points,
+                                         "minireg train --export mine")
+    assert (card["name"], card["wall_minutes"], card["final_loss"]) == ("mine", 1.5, 0.5)
+    loaded, diffusion, stored = inference.load_checkpoint(tmp_path / "mine.pt")
+    assert stored == card and diffusion == config.diffusion
+    assert loaded.config() == net.config()
+    assert experiments.card_points(stored) == {"n_source": 8, "n_model": None}
