@@ -1,12 +1,13 @@
-"""The graders of notebooks 00 and 07 accept the library's answers and reject wrong ones."""
+"""The graders of notebooks 00 and 07 accept from-scratch answers, refuse the library's own
+functions and reject wrong ones."""
 
 import numpy as np
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
-from minireg import lie
+from minireg import frames, lie
 from minireg.data import bop
-from minireg.data.pairs import backproject
+from minireg.data.pairs import backproject, gt_box_crop
 from minireg.exercises import ex00_setup, ex07_bop
 from minireg.frames import cam_T_m2c_to_H0
 
@@ -24,10 +25,23 @@ def _pose_by_hand(R_flat, t_mm):
     return T
 
 
-def test_ex00_accepts_library_and_rejects_wrong(capsys):
-    assert ex00_setup.check_pose_from_bop(_pose_via_library)
+def test_ex00_refuses_the_library(capsys):
+    _refuses(ex00_setup.check_pose_from_bop, _pose_via_library, "minireg.data.bop.pose_from_bop",
+             capsys)
+    _refuses(ex00_setup.check_H0_from_cam_pose, cam_T_m2c_to_H0,
+             "minireg.frames.cam_T_m2c_to_H0", capsys)
+    _refuses(ex00_setup.check_H0_from_cam_pose, lambda T, c: frames.cam_T_m2c_to_H0(T, c),
+             "minireg.frames.cam_T_m2c_to_H0", capsys)
+    _refuses(ex00_setup.check_H0_from_cam_pose,
+             lambda T, c: lie.se3_inverse(T) @ frames._offset(c, T.dtype, T.device),
+             "minireg.frames._offset", capsys)
+    _refuses(ex00_setup.check_H0_from_cam_pose,  # any function of minireg.frames is refused
+             lambda T, c: lie.se3_inverse(frames.H0_to_cam_T_m2c(lie.se3_inverse(T), c)),
+             "minireg.frames.H0_to_cam_T_m2c", capsys)
+
+
+def test_ex00_accepts_from_scratch_and_rejects_wrong(capsys):
     assert ex00_setup.check_pose_from_bop(_pose_by_hand)
-    assert ex00_setup.check_H0_from_cam_pose(cam_T_m2c_to_H0)
 
     def by_hand(T, c):  # H0 = [[R^T, R^T (c - t)], [0, 1]]
         R, t = T[:, :3, :3], T[:, :3, 3]
@@ -65,7 +79,16 @@ def _crop(points, cam_T_m2c, bounds, scale=1.0):
     return ((p_model - bounds.mean(0)).abs() <= scale * (bounds[1] - bounds[0])).all(-1)
 
 
-def test_ex07_accepts_library_and_rejects_wrong(capsys):
+def test_ex07_refuses_the_library(capsys):
+    def via_library(p, T, b):  # the library returns the kept points: find them among the inputs
+        kept = torch.from_numpy(gt_box_crop(p.numpy(), T.numpy(), b.numpy()))
+        return (p[:, None] == kept[None]).all(-1).any(-1)
+
+    _refuses(ex07_bop.check_gt_box_crop, via_library, "minireg.data.pairs.gt_box_crop", capsys)
+
+
+def test_ex07_accepts_from_scratch_and_rejects_wrong(capsys):
+    """7.1 has no library function to refuse: minireg only back-projects."""
     assert ex07_bop.check_project_points(_project)
     assert ex07_bop.check_gt_box_crop(_crop)
     assert ex07_bop.check_gt_box_crop(  # via minireg's inverse and transform_points

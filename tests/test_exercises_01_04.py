@@ -1,13 +1,17 @@
-"""The graders of notebooks 01-04 accept the library's answers and reject wrong ones."""
+"""The graders of notebooks 01-04 accept from-scratch answers, refuse the library's own functions
+and reject wrong ones."""
 
+import functools
 import re
+import types
 
 import pytest
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
-from minireg import ddpm, lie, losses
+from minireg import ddpm, diffusion, lie, losses, metrics
 from minireg.exercises import (
+    ForbiddenCall,
     call_student,
     check,
     check_close,
@@ -15,7 +19,9 @@ from minireg.exercises import (
     ex02_lie,
     ex03_diffusion,
     ex04_reverse,
+    grader,
 )
+from minireg.schedules import NoiseSchedule
 
 # --- the framework ---------------------------------------------------------------------------
 
@@ -55,19 +61,100 @@ def test_grader_rejects_a_non_callable():
         ex01_ddpm.check_predict_x0(torch.zeros(3))
 
 
+def _angle_via_log(Ra, Rb):
+    return lie.so3_log(Ra.transpose(-1, -2) @ Rb).norm(dim=-1)
+
+
+def test_forbidden_functions_are_restored_after_grading(capsys):
+    originals = (lie.so3_log, lie.se3_log, ex02_lie.lie.so3_log, torch.linalg.inv, torch.inverse)
+    _refuses(ex02_lie.check_rotation_angle, _angle_via_log, "minireg.lie.so3_log", capsys)
+    _refuses(ex02_lie.check_se3_inverse, lambda H: H.inverse(), "torch.Tensor.inverse", capsys)
+    assert (lie.so3_log, lie.se3_log, ex02_lie.lie.so3_log, torch.linalg.inv,
+            torch.inverse) == originals
+    assert "inverse" not in vars(torch.Tensor)  # the inherited method is back
+    torch.testing.assert_close(torch.eye(3).inverse(), torch.eye(3))
+
+
+def test_forbidden_name_in_the_students_globals_is_caught_and_restored(capsys):
+    """A notebook's ``from minireg.lie import so3_log`` binds the function in its globals."""
+    def student(Ra, Rb):
+        return log(Ra.transpose(-1, -2) @ Rb).norm(dim=-1)  # noqa: F821 - a name of `namespace`
+
+    namespace = {"so3_log": lie.so3_log, "log": lie.so3_log}
+    student = types.FunctionType(student.__code__, namespace)  # as if defined in a notebook
+    _refuses(ex02_lie.check_rotation_angle, student, "minireg.lie.so3_log", capsys)
+    assert namespace["so3_log"] is lie.so3_log and namespace["log"] is lie.so3_log
+
+
+def test_forbidden_call_caught_by_the_student_still_fails(capsys):
+    def sneaky(Ra, Rb):
+        try:
+            return _angle_via_log(Ra, Rb)
+        except Exception:  # noqa: BLE001 - a student hiding the refusal
+            return _angle_clamped(Ra, Rb)
+
+    _refuses(ex02_lie.check_rotation_angle, sneaky, "minireg.lie.so3_log", capsys)
+
+
+def test_library_function_handed_in_directly_or_wrapped_is_refused(capsys):
+    _refuses(ex02_lie.check_se3_inverse, torch.linalg.inv, "torch.linalg.inv", capsys)
+    _refuses(ex04_reverse.check_l1_point_loss, functools.partial(losses.surrogate_l1_loss),
+             "minireg.losses.surrogate_l1_loss", capsys)
+
+
+def test_forbidden_call_message_names_exercise_and_function(capsys):
+    @grader("9.9 toy", forbid=("minireg.lie.so3_log",))
+    def check_toy(student_fn, label):
+        call_student(student_fn, torch.eye(3)[None])
+
+    with pytest.raises(AssertionError, match=r"exercise 9\.9 must not call minireg\.lie\.so3_log"):
+        check_toy(lie.so3_log)
+    assert "must not call minireg.lie.so3_log" in capsys.readouterr().out
+
+    @grader("9.9 toy", forbid=("minireg.lie.so3_log",))
+    def check_toy_direct(student_fn, label):  # a grader calling the student without call_student
+        student_fn(torch.eye(3)[None])
+
+    with pytest.raises(ForbiddenCall, match="exercise 9.9"):
+        check_toy_direct(lambda R: lie.so3_log(R))
+
+
 # --- 01 --------------------------------------------------------------------------------------
 
-def test_ex01_accepts_library_and_rejects_wrong(capsys):
-    assert ex01_ddpm.check_predict_x0(ddpm.predict_x0_from_eps)
+def _predict_x0(xt, t, eps, s):  # x_0 = (x_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t)
+    ab = s.alphas_cumprod[t][:, None]
+    return (xt - (1 - ab).sqrt() * eps) / ab.sqrt()
+
+
+def test_ex01_refuses_the_library(capsys):
+    _refuses(ex01_ddpm.check_predict_x0, ddpm.predict_x0_from_eps,
+             "minireg.ddpm.predict_x0_from_eps", capsys)
 
     def via_posterior(xt, t, eps, s):
-        return ddpm.q_posterior(ddpm.predict_x0_from_eps(xt, t, eps, s), xt, t, s)[0]
+        return ddpm.q_posterior(_predict_x0(xt, t, eps, s), xt, t, s)[0]
+
+    def via_library_x0(xt, t, eps, s):  # the posterior mean from scratch, x_0 from the library
+        x0 = ddpm.predict_x0_from_eps(xt, t, eps, s)
+        return s.posterior_mean_coef1[t][:, None] * x0 + s.posterior_mean_coef2[t][:, None] * xt
+
+    _refuses(ex01_ddpm.check_posterior_mean_from_eps, via_posterior, "minireg.ddpm.q_posterior",
+             capsys)
+    _refuses(ex01_ddpm.check_posterior_mean_from_eps, via_library_x0,
+             "minireg.ddpm.predict_x0_from_eps", capsys)
+
+
+def test_ex01_accepts_from_scratch_and_rejects_wrong(capsys):
+    assert ex01_ddpm.check_predict_x0(_predict_x0)
+
+    def via_own_x0(xt, t, eps, s):  # substitutes the student's own answer of 1.1
+        x0 = _predict_x0(xt, t, eps, s)
+        return s.posterior_mean_coef1[t][:, None] * x0 + s.posterior_mean_coef2[t][:, None] * xt
 
     def closed_form(xt, t, eps, s):  # mu = (x_t - beta_t / sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_t)
         b, a, ab = (s.betas[t][:, None], s.alphas[t][:, None], s.alphas_cumprod[t][:, None])
         return (xt - b / (1 - ab).sqrt() * eps) / a.sqrt()
 
-    assert ex01_ddpm.check_posterior_mean_from_eps(via_posterior)
+    assert ex01_ddpm.check_posterior_mean_from_eps(via_own_x0)
     assert ex01_ddpm.check_posterior_mean_from_eps(closed_form)
     capsys.readouterr()
 
@@ -86,11 +173,30 @@ def _angle_clamped(Ra, Rb):
     return torch.arccos(((tr - 1) / 2).clamp(-1, 1))
 
 
-def test_ex02_accepts_library_and_rejects_wrong(capsys):
-    assert ex02_lie.check_se3_inverse(lie.se3_inverse)
-    assert ex02_lie.check_se3_inverse(torch.linalg.inv)
-    assert ex02_lie.check_rotation_angle(
-        lambda Ra, Rb: lie.so3_log(Ra.transpose(-1, -2) @ Rb).norm(dim=-1))
+def _inverse_by_hand(H):  # [[R^T, -R^T t], [0, 1]]
+    R, t = H[..., :3, :3], H[..., :3, 3:]
+    out = H.clone()
+    out[..., :3, :3] = R.transpose(-1, -2)
+    out[..., :3, 3:] = -R.transpose(-1, -2) @ t
+    return out
+
+
+def test_ex02_refuses_the_library(capsys):
+    _refuses(ex02_lie.check_se3_inverse, lie.se3_inverse, "minireg.lie.se3_inverse", capsys)
+    _refuses(ex02_lie.check_se3_inverse, lambda H: torch.linalg.inv(H), "torch.linalg.inv",
+             capsys)
+    _refuses(ex02_lie.check_se3_inverse, lambda H: torch.inverse(H), "torch.inverse", capsys)
+    _refuses(ex02_lie.check_rotation_angle, _angle_via_log, "minireg.lie.so3_log", capsys)
+    _refuses(ex02_lie.check_rotation_angle,  # se3_log's rotation part is so3_log
+             lambda Ra, Rb: lie.se3_log(lie.se3_from_rt(Ra.mT @ Rb, Ra.new_zeros(len(Ra), 3)))
+             [:, 3:].norm(dim=-1), "minireg.lie.se3_log", capsys)
+    _refuses(ex02_lie.check_rotation_angle,
+             lambda Ra, Rb: torch.deg2rad(metrics.rotation_error_deg(Ra, Rb)),
+             "minireg.metrics.rotation_error_deg", capsys)
+
+
+def test_ex02_accepts_from_scratch_and_rejects_wrong(capsys):
+    assert ex02_lie.check_se3_inverse(_inverse_by_hand)
     assert ex02_lie.check_rotation_angle(_angle_clamped)
     capsys.readouterr()
 
@@ -112,7 +218,22 @@ def test_ex02_accepts_library_and_rejects_wrong(capsys):
 
 # --- 03 --------------------------------------------------------------------------------------
 
-def test_ex03_accepts_library_and_rejects_wrong(capsys):
+def test_ex03_refuses_the_library(capsys):
+    def via_interpolate(H0, t, s):
+        return lie.se3_log(lie.se3_interpolate(H0, s.alphas_cumprod[t].sqrt()))[:, 3:].norm(dim=-1)
+
+    def via_q_sample(H0, t, s):  # q_sample without noise is F(sqrt(alpha_bar_t); H0, I)
+        F = diffusion.q_sample(H0, t, s, noise=torch.zeros(len(H0), 6, dtype=H0.dtype))
+        return lie.so3_log(F[:, :3, :3]).norm(dim=-1)
+
+    _refuses(ex03_diffusion.check_interpolated_angle, via_interpolate,
+             "minireg.lie.se3_interpolate", capsys)
+    _refuses(ex03_diffusion.check_interpolated_angle, via_q_sample, "minireg.diffusion.q_sample",
+             capsys)
+
+
+def test_ex03_accepts_from_scratch_and_rejects_wrong(capsys):
+    """3.1 says "using minireg.lie": se3_interpolate and se3_log are allowed there."""
     def right_form(Ha, Hb, w):
         return lie.se3_interpolate(Hb @ lie.se3_inverse(Ha), w) @ Ha
 
@@ -143,7 +264,25 @@ def test_ex03_accepts_library_and_rejects_wrong(capsys):
 
 # --- 04 --------------------------------------------------------------------------------------
 
-def test_ex04_accepts_library_and_rejects_wrong(capsys):
+def test_ex04_refuses_the_library(capsys):
+    def via_schedule(betas):
+        s = NoiseSchedule(betas)
+        return s.posterior_mean_coef1, s.posterior_mean_coef2, s.posterior_variance
+
+    _refuses(ex04_reverse.check_posterior_coefficients, via_schedule,
+             "minireg.schedules.NoiseSchedule", capsys)
+    _refuses(ex04_reverse.check_l1_point_loss, losses.surrogate_l1_loss,
+             "minireg.losses.surrogate_l1_loss", capsys)
+    _refuses(ex04_reverse.check_l1_point_loss, lambda *a: losses.surrogate_l1_loss(*a),
+             "minireg.losses.surrogate_l1_loss", capsys)
+
+
+def _l1_loss(H_pred, H_true, X):  # Eq. 13: per point the L1 norm of the difference, then the mean
+    diff = lie.transform_points(H_true, X) - lie.transform_points(H_pred, X)
+    return diff.abs().sum(-1).mean()
+
+
+def test_ex04_accepts_from_scratch_and_rejects_wrong(capsys):
     def coefficients(betas):
         alphas = 1 - betas
         abar = torch.cumprod(alphas, 0)
@@ -154,7 +293,7 @@ def test_ex04_accepts_library_and_rejects_wrong(capsys):
     assert ex04_reverse.check_posterior_coefficients(coefficients)
     assert ex04_reverse.check_posterior_coefficients(  # t = 1..T only is fine too
         lambda b: tuple(c[1:] for c in coefficients(b)))
-    assert ex04_reverse.check_l1_point_loss(losses.surrogate_l1_loss)
+    assert ex04_reverse.check_l1_point_loss(_l1_loss)
     capsys.readouterr()
 
     def swapped(betas):

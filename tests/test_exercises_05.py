@@ -1,11 +1,13 @@
-"""The graders of notebook 05 accept correct answers and reject wrong ones."""
+"""The graders of notebook 05 accept correct answers, refuse the library's own functions and
+reject wrong ones."""
 
 import math
 
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
 from minireg.exercises import ex05_nets
+from minireg.nets import common
 
 
 def _angle_atan2(a, b):
@@ -38,6 +40,27 @@ def test_ex05_1_accepts_correct_point_pair_features(capsys):
     assert ex05_nets.check_point_pair_features(_ppf(_angle_atan2))
     assert ex05_nets.check_point_pair_features(_ppf(_angle_arccos))
     assert "all checks PASSED" in capsys.readouterr().out
+
+
+def _ppf_via_library(p, n_p, q, n_q):
+    """The library's features of each pair, as the neighbourhood ``(p, q)`` of a 2-point cloud."""
+    shape = p.shape[:-1]
+    points = torch.stack([p.reshape(-1, 3), q.reshape(-1, 3)], 1)          # (M, 2, 3)
+    normals = torch.stack([n_p.reshape(-1, 3), n_q.reshape(-1, 3)], 1)
+    idx = torch.tensor([[1], [0]]).expand(len(points), 2, 1)               # each point's partner
+    return common.point_pair_features(points, normals, idx)[1][:, 0, 0].reshape(*shape, 4)
+
+
+def test_ex05_1_refuses_the_library(capsys):
+    _refuses(ex05_nets.check_point_pair_features, _ppf_via_library,
+             "minireg.nets.common.point_pair_features", capsys)
+    _refuses(ex05_nets.check_point_pair_features, _ppf(common._angle),  # held in a closure
+             "minireg.nets.common._angle", capsys)
+
+
+def test_ex05_2_has_no_library_function_to_refuse():
+    """RPMNet computes the affinities inline in its forward pass: nothing to forbid in 5.2."""
+    assert not hasattr(common, "annealed_affinity")
 
 
 def test_ex05_1_rejects_wrong_point_pair_features(capsys):

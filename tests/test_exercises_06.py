@@ -1,9 +1,10 @@
-"""The graders of notebook 06 accept correct answers and reject wrong ones."""
+"""The graders of notebook 06 accept correct answers, refuse the library's own functions and
+reject wrong ones."""
 
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
-from minireg import lie
+from minireg import diffusion, lie
 from minireg.exercises import ex06_training
 from minireg.schedules import cosine_schedule
 from minireg.train import TrainConfig, training_inputs
@@ -31,6 +32,22 @@ def test_ex06_1_accepts_correct_training_pairs(capsys):
     assert ex06_training.check_sample_training_pair(_pair_eq56)
     assert ex06_training.check_sample_training_pair(_pair_interpolate)
     assert "all checks PASSED" in capsys.readouterr().out
+
+
+def test_ex06_1_refuses_the_library(capsys):
+    def via_q_sample(source, H0, t, schedule, eps, gamma):
+        H_t = diffusion.q_sample(H0, t, schedule, gamma, noise=eps)
+        return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
+
+    def via_training_inputs(source, H0, t, schedule, eps, gamma):  # t and eps are ignored here
+        config = TrainConfig(mode="diffusion")
+        return training_inputs({"source": source, "H0": H0}, config, schedule,
+                               torch.Generator().manual_seed(0))
+
+    _refuses(ex06_training.check_sample_training_pair, via_q_sample, "minireg.diffusion.q_sample",
+             capsys)
+    _refuses(ex06_training.check_sample_training_pair, via_training_inputs,
+             "minireg.train.training_inputs", capsys)
 
 
 def test_ex06_1_reference_is_what_training_inputs_draws():

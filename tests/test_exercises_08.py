@@ -1,15 +1,16 @@
-"""The graders of notebook 08 accept the library's answers (and hand-written ones) and reject
-the usual mistakes, without printing reference values."""
+"""The graders of notebook 08 accept hand-written answers, refuse the library's own functions and
+reject the usual mistakes, without printing reference values."""
 
+import functools
 import math
 
 import pytest
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
 from minireg import lie
 from minireg.exercises import ex08_eval
-from minireg.metrics import add_error, map_at, map_per_object
+from minireg.metrics import add_error, map_at, map_per_object, pose_errors
 
 
 def test_grader_refuses_a_non_callable():
@@ -31,8 +32,15 @@ def _per_object_by_hand(errors, obj_ids, thr):
     return out
 
 
-def test_map_per_object_accepts_library_and_by_hand(capsys):
-    assert ex08_eval.check_map_per_object(_per_object_library)
+def test_map_per_object_refuses_the_library(capsys):
+    _refuses(ex08_eval.check_map_per_object, _per_object_library, "minireg.metrics.map_per_object",
+             capsys)
+    _refuses(ex08_eval.check_map_per_object,  # map_at on each object's errors
+             lambda e, ids, t: {o: map_at(e[ids == o], t)[t] for o in ids.unique().tolist()},
+             "minireg.metrics.map_at", capsys)
+
+
+def test_map_per_object_accepts_by_hand(capsys):
     assert ex08_eval.check_map_per_object(_per_object_by_hand)
     assert ex08_eval.check_map_per_object(  # tensor values and tensor keys are accepted too
         lambda e, ids, t: {o: (e[ids == o] < t).double().mean() for o in ids.unique()})
@@ -51,10 +59,10 @@ def test_map_per_object_rejects_wrong(capsys):
         return out
 
     def by_position(e, ids, t):  # keys 0, 1, 2 instead of the object ids
-        return {i: v for i, v in enumerate(_per_object_library(e, ids, t).values())}
+        return {i: v for i, v in enumerate(_per_object_by_hand(e, ids, t).values())}
 
     def pooled(e, ids, t):
-        frac = map_at(e, t)[t]
+        frac = (e < t).double().mean().item()
         return {o: frac for o in ids.unique().tolist()}
 
     assert "strict" in _rejects(ex08_eval.check_map_per_object, at_or_below, capsys)
@@ -72,8 +80,21 @@ def _add_s_by_hand(H_hat, H, m):
     return (X[:, :, None] - Y[:, None]).norm(dim=-1).amin(-1).mean(-1)
 
 
-def test_add_s_accepts_library_and_by_hand(capsys):
-    assert ex08_eval.check_add_s(lambda a, b, m: add_error(a, b, m, symmetric=True))
+def test_add_s_refuses_the_library(capsys):
+    _refuses(ex08_eval.check_add_s, lambda a, b, m: add_error(a, b, m, symmetric=True),
+             "minireg.metrics.add_error", capsys)
+    _refuses(ex08_eval.check_add_s, functools.partial(add_error, symmetric=True),
+             "minireg.metrics.add_error", capsys)
+
+    def via_pose_errors(H_hat, H, m):
+        sample = {"H0": H, "source_centroid": H.new_zeros(len(H), 3),
+                  "model": m.expand(len(H), -1, -1), "symmetric": True}
+        return pose_errors(H_hat, sample).add_cm / 100
+
+    _refuses(ex08_eval.check_add_s, via_pose_errors, "minireg.metrics.pose_errors", capsys)
+
+
+def test_add_s_accepts_by_hand(capsys):
     assert ex08_eval.check_add_s(_add_s_by_hand)
     assert ex08_eval.check_add_s(  # via minireg.lie and torch.cdist
         lambda a, b, m: torch.cdist(lie.transform_points(a, m),
@@ -83,7 +104,8 @@ def test_add_s_accepts_library_and_by_hand(capsys):
 
 def test_add_s_rejects_wrong(capsys):
     def add(H_hat, H, m):  # index-matched ADD
-        return add_error(H_hat, H, m)
+        X = lie.transform_points(H_hat, m.expand(len(H), -1, -1))
+        return (X - lie.transform_points(H, m.expand(len(H), -1, -1))).norm(dim=-1).mean(-1)
 
     def wrong_direction(H_hat, H, m):  # for each ground-truth point, the closest prediction
         return torch.cdist(lie.transform_points(H, m),

@@ -1,10 +1,12 @@
-"""The graders of notebook 09 accept correct answers and reject wrong ones."""
+"""The graders of notebook 09 accept correct answers, refuse the library's own functions and
+reject wrong ones."""
 
 import itertools
 
 import torch
-from grading_helpers import _rejects
+from grading_helpers import _refuses, _rejects
 
+from minireg import diffusion, lie
 from minireg.exercises import ex09_ablations
 from minireg.schedules import NoiseSchedule, cosine_schedule, linear_schedule
 
@@ -37,6 +39,15 @@ def test_ex09_1_accepts_correct_respacing(capsys):
     assert "all checks PASSED" in capsys.readouterr().out
 
 
+def test_ex09_1_refuses_the_library(capsys):
+    def via_respace(alphas_cumprod, steps):
+        betas = torch.cat([alphas_cumprod.new_zeros(1), 1 - alphas_cumprod[1:] / alphas_cumprod[:-1]])
+        return NoiseSchedule(betas).respace(steps).betas
+
+    _refuses(ex09_ablations.check_respaced_betas, via_respace,
+             "minireg.schedules.NoiseSchedule.respace", capsys)
+
+
 def test_ex09_1_reference_is_the_library():
     for schedule, steps in ex09_ablations._RESPACE_CASES:
         torch.testing.assert_close(_respaced_betas(schedule.alphas_cumprod, steps),
@@ -64,6 +75,24 @@ def test_ex09_1_rejects_wrong_respacing(capsys):
     assert "cosine200 -> 5 steps: PASSED" in out and "-> 3 steps: FAILED" in out
     for wrong in (fresh_cosine, subsampled_betas, no_beta0):
         _rejects(ex09_ablations.check_respaced_betas, wrong, capsys)
+
+
+def test_ex09_2_refuses_the_library(capsys):
+    def via_posterior_mean(schedule):  # runs a pose through Eq. 12 instead of deriving s_t
+        xi = torch.tensor([[0.0, 0.0, 0.0, 0.3, 0.2, 0.1]], dtype=torch.float64)
+        H0, H = lie.se3_exp(xi), torch.eye(4, dtype=torch.float64)[None]
+        s = torch.zeros(schedule.T + 1, dtype=torch.float64)
+        for t in range(schedule.T, 0, -1):
+            H = diffusion.posterior_mean(H0, H, t, schedule)
+            s[t - 1] = (lie.se3_log(H) * xi).sum() / (xi * xi).sum()
+        return s
+
+    _refuses(ex09_ablations.check_step_fractions, ex09_ablations._oracle_fractions,
+             "minireg.diffusion.reverse_step", capsys)
+    _refuses(ex09_ablations.check_step_fractions, lambda s: ex09_ablations._oracle_fractions(s),
+             "minireg.diffusion.reverse_step", capsys)
+    _refuses(ex09_ablations.check_step_fractions, via_posterior_mean,
+             "minireg.diffusion.posterior_mean", capsys)
 
 
 def test_ex09_2_accepts_correct_fractions(capsys):

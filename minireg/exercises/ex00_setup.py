@@ -14,6 +14,10 @@ from ..data import bop
 from ..frames import cam_T_m2c_to_H0
 from . import call_student, check, check_close, grader
 
+# "without minireg.frames": the functions that module defines (not the lie ones it imports)
+_FRAMES = ("minireg.frames.cam_T_m2c_to_H0", "minireg.frames.H0_to_cam_T_m2c",
+           "minireg.frames._offset")
+
 
 def _bop_poses(seed, B=16):
     """Random BOP annotations: ``cam_R_m2c (B, 9)`` row-major and ``cam_t_m2c (B, 3)`` mm."""
@@ -24,7 +28,7 @@ def _bop_poses(seed, B=16):
     return R.reshape(B, 9), t_mm
 
 
-@grader("0.1 pose_from_bop")
+@grader("0.1 pose_from_bop", forbid=("minireg.data.bop.pose_from_bop",))
 def check_pose_from_bop(student_fn, label):
     """Grade ``student_fn(cam_R_m2c (B, 9), cam_t_m2c (B, 3) mm) -> cam_T_m2c (B, 4, 4) metres``."""
     R_flat, t_mm = _bop_poses(seed=0)
@@ -40,7 +44,7 @@ def check_pose_from_bop(student_fn, label):
                 "a rigid transform's last row is (0, 0, 0, 1)", atol=1e-10, rtol=0)
 
 
-@grader("0.2 H0_from_cam_pose")
+@grader("0.2 H0_from_cam_pose", forbid=_FRAMES)
 def check_H0_from_cam_pose(student_fn, label):
     """Grade ``student_fn(cam_T_m2c (B, 4, 4), source_centroid (B, 3)) -> H0 (B, 4, 4)``."""
     R_flat, t_mm = _bop_poses(seed=1)

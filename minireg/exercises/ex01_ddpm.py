@@ -24,7 +24,7 @@ def _schedules():
     return {"linear schedule": linear_schedule(100), "cosine schedule": cosine_schedule(50)}
 
 
-@grader("1.1 predict_x0")
+@grader("1.1 predict_x0", forbid=("minireg.ddpm.predict_x0_from_eps",))
 def check_predict_x0(student_fn, label):
     """Grade ``student_fn(x_t (B, D), t (B,), eps (B, D), schedule) -> x0_hat (B, D)``."""
     for i, (name, s) in enumerate(_schedules().items()):
@@ -35,7 +35,9 @@ def check_predict_x0(student_fn, label):
                     atol=1e-8, rtol=1e-6)
 
 
-@grader("1.2 posterior mean from eps")
+@grader("1.2 posterior mean from eps", forbid=("minireg.ddpm.q_posterior",
+                                                  "minireg.ddpm.predict_x0_from_eps",
+                                                  "minireg.ddpm.p_sample"))
 def check_posterior_mean_from_eps(student_fn, label):
     """Grade ``student_fn(x_t (B, D), t (B,), eps (B, D), schedule) -> mean (B, D)``.
 

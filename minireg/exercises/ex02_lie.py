@@ -12,7 +12,8 @@ from .. import lie
 from . import call_student, check, check_close, grader
 
 
-@grader("2.1 se3_inverse")
+@grader("2.1 se3_inverse", forbid=("minireg.lie.se3_inverse", "torch.linalg.inv",
+                                   "torch.linalg.inv_ex", "torch.inverse", "torch.Tensor.inverse"))
 def check_se3_inverse(student_fn, label):
     """Grade ``student_fn(H (B, 4, 4)) -> H^-1 (B, 4, 4)``."""
     for dtype in (torch.float64, torch.float32):
@@ -60,7 +61,9 @@ def _rotation_pairs():
     return Ra32, Rb32, angle.float()
 
 
-@grader("2.2 rotation_angle")
+@grader("2.2 rotation_angle", forbid=("minireg.lie.so3_log", "minireg.lie.se3_log",
+                                      "minireg.lie.se3_distance",
+                                      "minireg.metrics.rotation_error_deg"))
 def check_rotation_angle(student_fn, label):
     """Grade ``student_fn(R_a (B, 3, 3), R_b (B, 3, 3)) -> angle (B,)`` radians in ``[0, pi]``."""
     Ra, Rb, angle = _rotation_pairs()

@@ -42,7 +42,8 @@ def check_interpolate_between(student_fn, label):
                 "Log H_a and Log H_b separately: rotations do not commute)", atol=1e-8, rtol=1e-6)
 
 
-@grader("3.2 interpolated_angle")
+@grader("3.2 interpolated_angle",
+        forbid=("minireg.lie.se3_interpolate", "minireg.diffusion.q_sample"))
 def check_interpolated_angle(student_fn, label):
     """Grade ``student_fn(H0 (B, 4, 4), t (B,), schedule) -> angle (B,)`` radians.
 

@@ -12,7 +12,9 @@ from ..schedules import cosine_schedule, linear_schedule
 from . import call_student, check, check_close, grader
 
 
-@grader("4.1 posterior_coefficients")
+@grader("4.1 posterior_coefficients",  # "from betas alone": no NoiseSchedule(betas)
+        forbid=(("minireg.schedules.NoiseSchedule.__post_init__",
+                 "minireg.schedules.NoiseSchedule"),))
 def check_posterior_coefficients(student_fn, label):
     """Grade ``student_fn(betas (T + 1,)) -> (lambda0, lambda1, beta_tilde)``, each ``(T + 1,)``.
 
@@ -31,7 +33,7 @@ def check_posterior_coefficients(student_fn, label):
                         atol=1e-10, rtol=1e-8)
 
 
-@grader("4.2 l1_point_loss")
+@grader("4.2 l1_point_loss", forbid=("minireg.losses.surrogate_l1_loss",))
 def check_l1_point_loss(student_fn, label):
     """Grade ``student_fn(H_pred (B, 4, 4), H_true (B, 4, 4), points (B, N, 3)) -> scalar`` metres."""
     g = torch.Generator().manual_seed(50)

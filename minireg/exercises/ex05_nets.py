@@ -26,7 +26,8 @@ def _pairs(points, normals, idx):
     return p, n_p, gather(points, idx), gather(normals, idx)
 
 
-@grader("5.1 point_pair_features")
+@grader("5.1 point_pair_features", forbid=("minireg.nets.common.point_pair_features",
+                                           "minireg.nets.common._angle"))
 def check_point_pair_features(student_fn, label):
     """Grade ``student_fn(p, n_p, q, n_q) -> (..., 4)``; each input ``(..., 3)``, normals unit.
 

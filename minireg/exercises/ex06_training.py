@@ -32,7 +32,8 @@ def _reference(source, H0, t, schedule, eps, gamma):
     return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
 
 
-@grader("6.1 sample_training_pair")
+@grader("6.1 sample_training_pair",
+        forbid=("minireg.diffusion.q_sample", "minireg.train.training_inputs"))
 def check_sample_training_pair(student_fn, label):
     """Grade ``student_fn(source, H0, t, schedule, eps, gamma) -> (X_t, H_t_to_0)``.
 

@@ -58,7 +58,7 @@ def _crop_cases():
     return cases
 
 
-@grader("7.2 gt_box_crop")
+@grader("7.2 gt_box_crop", forbid=("minireg.data.pairs.gt_box_crop",))
 def check_gt_box_crop(student_fn, label):
     """Grade ``student_fn(points (P, 3) camera metres, cam_T_m2c (4, 4), bounds (2, 3)) -> keep (P,)``.
 

@@ -12,13 +12,18 @@ from ..diffusion import reverse_step
 from ..schedules import NoiseSchedule, cosine_schedule, linear_schedule
 from . import call_student, check, check_close, grader
 
+# "without running any pose through reverse_step": nor through the steps it is made of
+_REVERSE = ("minireg.diffusion.reverse_step", "minireg.diffusion.register",
+            "minireg.diffusion.posterior_mean", "minireg.diffusion.posterior_twist",
+            "minireg.diffusion.posterior_sample")
+
 # (schedule, steps): evenly spaced times that are whole numbers, and ones that need rounding
 # (never exactly halfway, so any rounding rule to the nearest integer agrees).
 _RESPACE_CASES = ((cosine_schedule(200), 5), (cosine_schedule(200), 3), (linear_schedule(200), 7),
                   (linear_schedule(50), 5), (cosine_schedule(50), 3), (cosine_schedule(10), 10))
 
 
-@grader("9.1 respaced_betas")
+@grader("9.1 respaced_betas", forbid=("minireg.schedules.NoiseSchedule.respace",))
 def check_respaced_betas(student_fn, label):
     """Grade ``student_fn(alphas_cumprod (T + 1,), steps) -> betas (steps + 1,)``, float64.
 
@@ -52,7 +57,7 @@ def _oracle_fractions(schedule):
     return s
 
 
-@grader("9.2 step_fractions")
+@grader("9.2 step_fractions", forbid=_REVERSE)
 def check_step_fractions(student_fn, label):
     """Grade ``student_fn(schedule) -> s (T + 1,)``: ``H_t = Exp(s_t Log H_0)`` along Alg. 2.
 
