@@ -18,7 +18,9 @@ from pathlib import Path
 
 import torch
 
+from .data.bop import MM
 from .frames import H0_to_cam_T_m2c
+from .lie import is_rotation
 
 HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
@@ -47,13 +49,13 @@ def bop_rows(result, method, samples):
                for k in ("scene_id", "im_id", "obj_id")):
             raise ValueError(f"bop_rows: sample {inst} does not match its result row")
         H = torch.tensor(flat, dtype=torch.float64).view(4, 4)
-        if not torch.isfinite(H).all():
+        if not (torch.isfinite(H).all() and is_rotation(H[:3, :3])):
             continue
         c = torch.as_tensor(sample["source_centroid"], dtype=torch.float64)
         T = H0_to_cam_T_m2c(H, c)
         rows.append({"scene_id": int(inst["scene_id"]), "im_id": int(inst["im_id"]),
                      "obj_id": int(inst["obj_id"]), "score": 1.0, "R": T[:3, :3],
-                     "t": 1000.0 * T[:3, 3], "time": image_s[inst["scene_id"], inst["im_id"]]})
+                     "t": T[:3, 3] / MM, "time": image_s[inst["scene_id"], inst["im_id"]]})
     return rows
 
 

@@ -15,7 +15,7 @@ import torch
 
 from .geometry import check_cloud_pair
 from .lie import se3_exp, se3_interpolate, se3_log, transform_points
-from .nets.base import Surrogate  # the contract only (torch, no minireg imports): no layer cycle
+from .nets.base import Surrogate  # the contract only: nets/__init__ loads no network eagerly
 from .schedules import NoiseSchedule, make_schedule
 
 

@@ -63,6 +63,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.match_weight and self.model != "dcp":
+            raise ValueError(f"match_weight needs soft correspondences, which only DCP returns "
+                             f"(model={self.model!r})")
         if isinstance(self.diffusion, dict):
             object.__setattr__(self, "diffusion", DiffusionConfig(**self.diffusion))
 
@@ -86,21 +89,22 @@ def distinct_models(batch):
 
 
 def _predict(net, model, batch, X_t, share, **kwargs):
-    """The surrogate's ``H_{t->0}`` for the batch; with ``share``, one model encoding per object."""
+    """The surrogate's ``H_{t->0}`` for the batch and the ``(B, M, 3)`` model clouds it saw; with
+    ``share``, one model encoding per object (each pair then sees its object's shared draw)."""
     if not share:
-        return model(X_t, batch["model"], **kwargs)
+        return model(X_t, batch["model"], **kwargs), batch["model"]
     models, index = distinct_models(batch)
-    return net(X_t, models[index], model_features=net.encode_model(models).select(index),
-               **kwargs)
+    seen = models[index]
+    return net(X_t, seen, model_features=net.encode_model(models).select(index), **kwargs), seen
 
 
 def _loss(net, model, batch, X_t, target, config, share):
     """Eq. 13, plus ``match_weight`` times the correspondence loss if asked for."""
     if not config.match_weight:
-        return surrogate_l1_loss(_predict(net, model, batch, X_t, share), target, X_t)
-    H, log_matches = _predict(net, model, batch, X_t, share, return_matches=True)
+        return surrogate_l1_loss(_predict(net, model, batch, X_t, share)[0], target, X_t)
+    (H, log_matches), seen = _predict(net, model, batch, X_t, share, return_matches=True)
     return surrogate_l1_loss(H, target, X_t) + config.match_weight * correspondence_loss(
-        log_matches, target, X_t, batch["model"], config.match_radius)
+        log_matches, target, X_t, seen, config.match_radius)
 
 
 def training_inputs(batch, config, schedule, generator=None):
@@ -145,12 +149,14 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "torch": torch.__version__, "threads": torch.get_num_threads()}
     start_epoch, start_batch, noise_state = 0, 0, None
+    per_epoch_order = bool(config.checkpoint_minutes)  # resumable inside an epoch
     if resume and out_dir and (out_dir / "last.pt").exists():
         state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
         net.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
+        per_epoch_order = per_epoch_order or state.get("per_epoch_order", False)
         noise_state = state.get("noise_rng")
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
@@ -160,7 +166,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
                         sampler=sampler, collate_fn=collate, drop_last=len(dataset) > config.batch_size,
                         num_workers=config.num_workers, generator=order)
     gen = torch.Generator().manual_seed(config.seed + 1000 * rank)
-    if noise_state is not None:
+    if noise_state is not None and world == 1:  # saved by rank 0: other ranks keep their seeds
         gen.set_state(noise_state)
     share = config.share_models and world == 1
     t_start = time.perf_counter() - log.get("wall_s", 0.0)
@@ -170,7 +176,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
             if hasattr(obj, "set_epoch"):
                 obj.set_epoch(epoch)
-        if config.checkpoint_minutes:
+        if per_epoch_order:
             order.manual_seed(config.seed * 100_003 + epoch)
         net.train()
         total, count, t0 = 0.0, 0, time.perf_counter()
@@ -195,7 +201,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
             if (config.checkpoint_minutes and rank == 0 and out_dir
                     and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
                 log["wall_s"] = time.perf_counter() - t_start
-                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state())
+                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state(),
+                            per_epoch_order=per_epoch_order)
                 t_saved = time.perf_counter()
         start_batch = 0
         epoch_s = time.perf_counter() - t0
@@ -204,7 +211,12 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
                               "complete": not stop})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            _save_state(out_dir, net, opt, epoch + 1, log, noise_rng=gen.get_state())
+            if stop and per_epoch_order:  # stopped inside the epoch: resume from the next batch
+                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state(),
+                            per_epoch_order=True)
+            else:
+                _save_state(out_dir, net, opt, epoch + 1, log, noise_rng=gen.get_state(),
+                            per_epoch_order=per_epoch_order)
         if stop:
             break
     if world > 1:
@@ -222,13 +234,14 @@ def _config_dict(config):
     return d
 
 
-def _save_state(out_dir, net, opt, epoch, log, batch=0, noise_rng=None):
+def _save_state(out_dir, net, opt, epoch, log, batch=0, noise_rng=None, per_epoch_order=False):
     """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
-    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would)."""
+    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would)
+    and whether each epoch's order is drawn from ``(seed, epoch)`` (needed to skip ``batch``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "noise_rng": noise_rng, "log": log, "net": log["config"]["model"],
-                "net_config": net.config()}, tmp)
+                "batch": batch, "noise_rng": noise_rng, "per_epoch_order": per_epoch_order,
+                "log": log, "net": log["config"]["model"], "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))

@@ -94,7 +94,7 @@ def test_shared_model_encoding_gives_the_same_loss_and_gradients(name):
     for share in (False, True):
         torch.manual_seed(0)
         net = build_surrogate(name, **kwargs).train()
-        loss = surrogate_l1_loss(_predict(net, net, batch, batch["source"], share), batch["H0"],
+        loss = surrogate_l1_loss(_predict(net, net, batch, batch["source"], share)[0], batch["H0"],
                                  batch["source"])
         loss.backward()
         grads.append((loss.detach(), torch.cat([p.grad.flatten() for p in net.parameters()])))
@@ -220,3 +220,28 @@ def test_the_correspondence_loss_adds_to_eq13():
     cfg = TrainConfig(model="dcp", epochs=1, batch_size=2, net_kwargs=TINY_DCP, match_weight=0.5)
     _, log = train(cfg, _object_samples(4), progress=False, device="cpu")
     assert math.isfinite(log["epochs"][0]["loss"])
+
+
+def test_the_correspondence_loss_matches_against_the_model_points_the_net_saw():
+    """With shared model encodings each pair sees its object's first draw: the matching targets
+    must come from that draw, not from the pair's own (differently resampled) model cloud."""
+    samples = _object_samples(4)
+    for s in samples[2:]:  # the second pair of each object: its own, shuffled model draw
+        shuffle = torch.randperm(len(s["model"]), generator=torch.Generator().manual_seed(1))
+        s["model"] = s["model"][shuffle]
+    batch = collate(samples)
+    torch.manual_seed(0)
+    net = build_surrogate("dcp", **TINY_DCP)
+    _, seen = _predict(net, net, batch, batch["source"], True, return_matches=True)
+    models, index = distinct_models(batch)
+    assert torch.equal(seen, models[index]) and not torch.equal(seen, batch["model"])
+    with pytest.raises(ValueError, match="only DCP returns"):
+        TrainConfig(model="rpmnet", match_weight=0.1)
+
+
+def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):
+    cfg = TrainConfig(model="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                      checkpoint_minutes=60, max_minutes=1e-9)  # stops after the first batch
+    train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    assert (state["epoch"], state["batch"], state["per_epoch_order"]) == (0, 1, True)

@@ -1,14 +1,22 @@
 """Surrogate registration networks ``f_theta(X_t, M) -> H`` (paper Eq. 12): DCP and RPM-Net.
 
 Both map a source ``(B, N, 3)`` and a model ``(B, M, 3)`` (metres) to ``(B, 4, 4)`` transforms
-with ``transform_points(H, source) ~ model``, and offer ``encode_model`` to cache what depends
-only on the model across the reverse diffusion steps.
+with ``transform_points(H, source) ~ model``, and implement the contract of :mod:`.base`
+(``encode_model``, ``encode_source``, ``config``, ``reverse_kwargs``).
+
+The networks are imported on first use (PEP 562), so that importing the contract
+(``minireg.nets.base``, as the diffusion layer does) loads no network code.
 """
 
-from minireg.nets.dcp import DCP
-from minireg.nets.rpmnet import RPMNet
+import importlib
 
-SURROGATES = {"dcp": DCP, "rpmnet": RPMNet}
+#: name -> (module, class) of every surrogate; a new surrogate is one line here.
+_SURROGATES = {"dcp": ("minireg.nets.dcp", "DCP"), "rpmnet": ("minireg.nets.rpmnet", "RPMNet")}
+
+
+def _surrogate_class(key):
+    module, cls = _SURROGATES[key]
+    return getattr(importlib.import_module(module), cls)
 
 
 def build_surrogate(name: str, **kwargs):
@@ -18,9 +26,18 @@ def build_surrogate(name: str, **kwargs):
     checkpoint.
     """
     key = str(name).lower()
-    if key not in SURROGATES:
-        raise ValueError(f"unknown surrogate 'name'={name!r}; choose from {sorted(SURROGATES)}")
-    return SURROGATES[key](**kwargs)
+    if key not in _SURROGATES:
+        raise ValueError(f"unknown surrogate 'name'={name!r}; choose from {sorted(_SURROGATES)}")
+    return _surrogate_class(key)(**kwargs)
+
+
+def __getattr__(name):
+    if name == "SURROGATES":
+        return {key: _surrogate_class(key) for key in _SURROGATES}
+    classes = {cls: key for key, (_, cls) in _SURROGATES.items()}
+    if name in classes:
+        return _surrogate_class(classes[name])
+    raise AttributeError(f"module 'minireg.nets' has no attribute {name!r}")
 
 
 __all__ = ["DCP", "SURROGATES", "RPMNet", "build_surrogate"]

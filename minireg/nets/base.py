@@ -11,7 +11,7 @@ let callers skip work that repeats:
   unchanged (its kNN graph, its point-pair features), valid for every ``X_t = H_t X``.
 
 A new surrogate subclasses :class:`Surrogate`, defines its two cache dataclasses, and is added to
-``minireg.nets.SURROGATES`` (one line).
+``minireg.nets._SURROGATES`` (one line).
 """
 
 from dataclasses import dataclass, fields

@@ -209,7 +209,7 @@ class DCP(Surrogate):
             raise ValueError(f"'emb_dims' ({emb_dims}) must be divisible by 'heads' ({heads})")
         if features not in FEATURES:
             raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
-        if int(k) < (3 if "ppf" in features else 1):
+        if int(k) < (1 if features == "xyz" else 3):  # PPF and histograms need PCA normals
             raise ValueError(f"'k' must be >= 1 (>= 3 for PPF features), got {k}")
         self._config = {"k": int(k), "edge_channels": [int(c) for c in edge_channels],
                         "emb_dims": int(emb_dims), "heads": int(heads), "ff_dims": int(ff_dims),
@@ -279,7 +279,8 @@ class DCP(Surrogate):
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
         mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))
-        log_scores = torch.log_softmax(
-            src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1]), dim=-1)  # (B, N, M)
-        H = weighted_procrustes(source, log_scores.exp() @ model)  # soft correspondences
-        return (H, log_scores) if return_matches else H
+        logits = src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1])  # (B, N, M)
+        if not return_matches:
+            return weighted_procrustes(source, torch.softmax(logits, dim=-1) @ model)
+        log_scores = torch.log_softmax(logits, dim=-1)
+        return weighted_procrustes(source, log_scores.exp() @ model), log_scores

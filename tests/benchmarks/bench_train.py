@@ -54,7 +54,7 @@ def bench(name, kwargs, share, args):
 
     def step():
         X_t, target = training_inputs(batch, config, schedule, g)
-        loss = surrogate_l1_loss(_predict(net, net, batch, X_t, share), target, X_t)
+        loss = surrogate_l1_loss(_predict(net, net, batch, X_t, share)[0], target, X_t)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
