@@ -80,20 +80,27 @@ class OracleSurrogate:
         return self.H0 @ se3_inverse(H_t)
 
 
-def check_cloud_pair(source, model, fn):
-    """Raise unless ``source`` and ``model`` are non-empty ``(B, N, 3)`` / ``(B, M, 3)`` float
-    tensors with one batch size; messages name ``fn`` and the offending argument.
+def check_cloud_shape(points, name, fn=None):
+    """Raise unless ``points`` is a non-empty floating-point ``(B, N, 3)`` tensor; the message
+    names ``name`` (and the calling function ``fn``, if given). The one shape check of a cloud:
+    the reverse loop and the networks' fuller :func:`~minireg.nets.common.check_cloud` use it."""
+    where = f"{fn}: " if fn else ""
+    if not isinstance(points, torch.Tensor):
+        raise TypeError(f"{where}'{name}' must be a torch.Tensor, got {type(points).__name__}")
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"{where}'{name}' must have shape (B, N, 3), got {tuple(points.shape)}")
+    if points.shape[0] == 0 or points.shape[1] == 0:
+        raise ValueError(f"{where}'{name}' is empty: shape {tuple(points.shape)}")
+    if not points.is_floating_point():
+        raise ValueError(f"{where}'{name}' must be a floating-point tensor, got {points.dtype}")
+    return points
 
-    The shape checks every consumer of a (source, model) pair shares (the reverse loop, the nets).
-    """
-    for name, x in (("source", source), ("model", model)):
-        if not isinstance(x, torch.Tensor):
-            raise TypeError(f"{fn}: '{name}' must be a torch.Tensor, got {type(x).__name__}")
-        if x.dim() != 3 or x.shape[-1] != 3 or 0 in x.shape[:2]:
-            raise ValueError(f"{fn}: '{name}' must be a non-empty (B, N, 3) tensor, "
-                             f"got {tuple(x.shape)}")
-        if not x.is_floating_point():
-            raise ValueError(f"{fn}: '{name}' must be a floating-point tensor, got {x.dtype}")
+
+def check_cloud_pair(source, model, fn=None):
+    """:func:`check_cloud_shape` on both clouds, and one batch size for the two."""
+    check_cloud_shape(source, "source", fn)
+    check_cloud_shape(model, "model", fn)
     if source.shape[0] != model.shape[0]:
-        raise ValueError(f"{fn}: 'source' and 'model' have different batch sizes: "
+        where = f"{fn}: " if fn else ""
+        raise ValueError(f"{where}'source' and 'model' have different batch sizes: "
                          f"{source.shape[0]} and {model.shape[0]}")

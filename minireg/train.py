@@ -52,8 +52,8 @@ class TrainConfig:
     #: samples; single process only.
     share_models: bool = False
     #: Also save ``last.pt`` every this many minutes inside an epoch, so that a run cut off (a
-    #: session that ends) resumes where it was; each epoch's order is then drawn from
-    #: ``(seed, epoch)``, so a resumed epoch skips exactly the batches it had done.
+    #: session that ends) resumes where it was (each epoch's order is drawn from ``(seed, epoch)``,
+    #: so a resumed epoch skips exactly the batches it had done).
     checkpoint_minutes: float | None = None
     #: Weight of :func:`~minireg.losses.correspondence_loss` beside Eq. 13 (0: the paper's loss
     #: alone), and its radius in metres. Needs a surrogate whose forward takes ``return_matches``.
@@ -83,8 +83,9 @@ def collate(samples):
 def distinct_models(batch):
     """One model cloud per distinct object of ``batch``: ``(U, M, 3)`` (each object's first
     pair's cloud) and the ``(B,)`` index of every pair's object into them."""
-    _, index = torch.unique(batch["obj_id"], return_inverse=True)
-    first = torch.stack([(index == u).nonzero()[0, 0] for u in range(int(index.max()) + 1)])
+    ids, index = torch.unique(batch["obj_id"], return_inverse=True)
+    pairs = torch.arange(len(index), device=index.device)
+    first = pairs.new_full((len(ids),), len(index)).scatter_reduce(0, index, pairs, "amin")
     return batch["model"][first], index
 
 
@@ -149,14 +150,12 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "torch": torch.__version__, "threads": torch.get_num_threads()}
     start_epoch, start_batch, noise_state = 0, 0, None
-    per_epoch_order = bool(config.checkpoint_minutes)  # resumable inside an epoch
     if resume and out_dir and (out_dir / "last.pt").exists():
         state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
         net.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
-        per_epoch_order = per_epoch_order or state.get("per_epoch_order", False)
         noise_state = state.get("noise_rng")
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
@@ -176,8 +175,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
             if hasattr(obj, "set_epoch"):
                 obj.set_epoch(epoch)
-        if per_epoch_order:
-            order.manual_seed(config.seed * 100_003 + epoch)
+        order.manual_seed(config.seed * 100_003 + epoch)  # an epoch's order: (seed, epoch) alone
         net.train()
         total, count, t0 = 0.0, 0, time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress or rank,
@@ -201,8 +199,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
             if (config.checkpoint_minutes and rank == 0 and out_dir
                     and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
                 log["wall_s"] = time.perf_counter() - t_start
-                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state(),
-                            per_epoch_order=per_epoch_order)
+                _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state())
                 t_saved = time.perf_counter()
         start_batch = 0
         epoch_s = time.perf_counter() - t0
@@ -211,12 +208,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
                               "complete": not stop})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            if stop and per_epoch_order:  # stopped inside the epoch: resume from the next batch
-                _save_state(out_dir, net, opt, epoch, log, batch=i + 1, noise_rng=gen.get_state(),
-                            per_epoch_order=True)
-            else:
-                _save_state(out_dir, net, opt, epoch + 1, log, noise_rng=gen.get_state(),
-                            per_epoch_order=per_epoch_order)
+            done = (epoch, i + 1) if stop else (epoch + 1, 0)  # a stop resumes at the next batch
+            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
         if stop:
             break
     if world > 1:
@@ -224,7 +217,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         dist.all_gather_object(sums, _checksum(net))
         log["rank_checksums"] = sums
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
-            _save_state(out_dir, net, opt, len(log["epochs"]), log)
+            _save_state(out_dir, net, opt, len(log["epochs"]), 0, log)
     return net, log
 
 
@@ -234,14 +227,13 @@ def _config_dict(config):
     return d
 
 
-def _save_state(out_dir, net, opt, epoch, log, batch=0, noise_rng=None, per_epoch_order=False):
+def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None):
     """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
-    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would)
-    and whether each epoch's order is drawn from ``(seed, epoch)`` (needed to skip ``batch``)."""
+    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would;
+    each epoch's order is drawn from ``(seed, epoch)``, so ``batch`` batches can be skipped)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "noise_rng": noise_rng, "per_epoch_order": per_epoch_order,
-                "log": log, "net": log["config"]["model"], "net_config": net.config()}, tmp)
+                "batch": batch, "noise_rng": noise_rng, "log": log, "net": log["config"]["model"], "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))

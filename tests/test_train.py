@@ -241,7 +241,7 @@ def test_the_correspondence_loss_matches_against_the_model_points_the_net_saw():
 
 def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):
     cfg = TrainConfig(model="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
-                      checkpoint_minutes=60, max_minutes=1e-9)  # stops after the first batch
+                      max_minutes=1e-9)  # stops after the first batch
     train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
-    assert (state["epoch"], state["batch"], state["per_epoch_order"]) == (0, 1, True)
+    assert (state["epoch"], state["batch"]) == (0, 1)

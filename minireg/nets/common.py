@@ -18,7 +18,11 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from minireg.geometry import weighted_procrustes  # noqa: F401  (re-exported for the nets)
+from minireg.geometry import (
+    check_cloud_pair,
+    check_cloud_shape,
+    weighted_procrustes,  # noqa: F401  (re-exported for the nets)
+)
 
 #: A cloud spanning more than this many metres (largest ``max - min`` over the axes) is probably
 #: in millimetres: :func:`check_cloud` warns, once per process for each cloud name.
@@ -41,14 +45,11 @@ def check_cloud(points, name, min_points=1, dtype=None):
     Returns:
         ``points`` unchanged.
     """
-    if not isinstance(points, torch.Tensor):
-        raise TypeError(f"'{name}' must be a torch.Tensor, got {type(points).__name__}")
-    if points.dim() != 3 or points.shape[-1] != 3:
-        raise ValueError(f"'{name}' must have shape (B, N, 3), got {tuple(points.shape)}")
-    if points.shape[0] == 0 or points.shape[1] == 0:
-        raise ValueError(f"'{name}' is empty: shape {tuple(points.shape)}")
-    if not points.is_floating_point():
-        raise ValueError(f"'{name}' must be a floating-point tensor, got {points.dtype}")
+    return _check_values(check_cloud_shape(points, name), name, min_points, dtype)
+
+
+def _check_values(points, name, min_points, dtype):
+    """:func:`check_cloud` past the shape check: dtype, point count, finite, extent."""
     if dtype is not None and points.dtype != dtype:
         raise ValueError(f"'{name}' has dtype {points.dtype}, but the network uses {dtype}")
     if points.shape[1] < min_points:
@@ -63,17 +64,19 @@ def check_cloud(points, name, min_points=1, dtype=None):
         _warned_extent.add(name)
         warnings.warn(f"'{name}' spans {extent:.4g} (its largest max - min over the axes), more "
                       f"than {MAX_EXTENT_M:g} m: minireg expects metres; is '{name}' in "
-                      "millimetres?", stacklevel=3)
+                      "millimetres?", stacklevel=4)
     return points
 
 
 def check_pair(source, model, k, dtype=None):
-    """Validate a (source, model) pair of ``(B, N, 3)`` and ``(B, M, 3)`` clouds with ``k``-NN."""
-    check_cloud(source, "source", k, dtype)
-    check_cloud(model, "model", k, dtype)
-    if source.shape[0] != model.shape[0]:
-        raise ValueError(f"'source' and 'model' have different batch sizes: "
-                         f"{source.shape[0]} and {model.shape[0]}")
+    """Validate a (source, model) pair of ``(B, N, 3)`` and ``(B, M, 3)`` clouds with ``k``-NN.
+
+    The model's values (dtype, count, finite, extent) are left to the network's ``encode_model``,
+    which checks them once per cache: every forward call either encodes the model or is handed a
+    cache whose cloud must equal it, so the reverse loop does not re-scan the model each step.
+    """
+    check_cloud_pair(source, model)
+    _check_values(source, "source", k, dtype)
 
 
 def knn(points, k):
