@@ -1,13 +1,18 @@
 """Data: BOP datasets (real and synthetic) turned into registration pairs ``(source, model, H0)``.
 
 * :mod:`.paths` -- ``data_dir()`` (env ``MINIREG_DATA_DIR``, default ``~/.cache/minireg``).
-* :mod:`.bop` -- read/write the BOP file layout (mm at the boundary, metres inside).
-* :mod:`.pairs` -- ``build_pairs(root, split, targets, ...)`` -> ``PairSet`` (samples + report).
+* :mod:`.bop` -- read a BOP dataset's scenes and targets; :mod:`.bop_format` -- the file layer
+  under it (JSON, poses, cameras, meshes, PNGs; mm at the boundary, metres inside).
+* :mod:`.pairs` -- ``build_pairs(root, split, targets, ...)`` -> ``PairSet`` (samples + report);
+  beside it :mod:`.pair_config` (``PairConfig``, ``PairReport``, ``PairSet``),
+  :mod:`.pair_clouds` (depth + mask -> source cloud, model sampling) and :mod:`.pair_cache`.
 * :mod:`.dataset` -- ``PairDataset``, a torch ``Dataset`` with pose-consistent augmentation.
-* :mod:`.synthetic` -- ray-cast BOP datasets; the ``minireg-synth`` benchmark.
+* :mod:`.datasets` -- the dataset registry: one ``DatasetEntry`` per dataset.
+* :mod:`.render` -- the ray-cast renderer; :mod:`.synthetic` -- the ``minireg-synth`` benchmark.
 * :mod:`.models` -- find (``bop_models_dir``) and load a BOP dataset's object models.
 * :mod:`.bop_synth` -- renders of the real TUD-L / LM models with real BOP pose statistics.
-* :mod:`.download` -- fetch TUD-L / LM / LM-O from the official BOP hosting.
+* :mod:`.download` -- the download plans of TUD-L / LM / LM-O; :mod:`.fetch` -- one verified,
+  resumable file download.
 """
 
 from .bop_synth import ensure_bop_synth, load_bop_synth
