@@ -1,9 +1,10 @@
 """Classical registration baselines through Open3D: ICP, FGR and RANSAC on FPFH features.
 
-Each baseline is a *method* with the learned models' interface: ``method(source (N, 3), model
-(M, 3)) -> H (4, 4)``, float32 tensors, ``H = T_model_from_source`` (``H . source ~ model``). The
-rows match the paper's Table 1: ``ICP``, ``ICP (point-to-plane)``, ``FGR``, ``FGR + ICP``,
-``RANSAC``, ``RANSAC + ICP`` (the "+ ICP" rows refine the global estimate with point-to-plane ICP).
+Each baseline is a :class:`~minireg.methods.RegistrationMethod`, the learned models' interface:
+``method(source (N, 3), model (M, 3)) -> H (4, 4)``, float32 tensors, ``H = T_model_from_source``
+(``H . source ~ model``). The rows match the paper's Table 1: ``ICP``, ``ICP (point-to-plane)``,
+``FGR``, ``FGR + ICP``, ``RANSAC``, ``RANSAC + ICP`` (the "+ ICP" rows refine the global estimate
+with point-to-plane ICP).
 
 Open3D is optional (``pip install "minireg[baselines]"``, i.e. ``open3d-cpu``; on Debian/Ubuntu its
 import also needs ``apt-get install libusb-1.0-0``). Without it this module still imports, calling a
@@ -20,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+
+from .methods import RegistrationMethod
 
 try:  # Open3D's import fails with ImportError, or OSError when libusb-1.0 is missing.
     import open3d as o3d
@@ -162,8 +165,11 @@ def _fgr(source, model, config):
 
 
 @dataclass(frozen=True)
-class ClassicalMethod:
-    """One classical baseline as a registration method (callable).
+class ClassicalMethod(RegistrationMethod):
+    """One classical baseline as a :class:`~minireg.methods.RegistrationMethod`.
+
+    It takes stacks (looped pair by pair) but has no ``batched`` flag: the harness times it per
+    pair (latency).
 
     Attributes:
         name: display name (a Table 1 row).
@@ -178,7 +184,8 @@ class ClassicalMethod:
     config: BaselineConfig = field(default_factory=BaselineConfig)
 
     def __call__(self, source, model):
-        """Register ``source`` onto ``model``.
+        """Register ``source`` onto ``model`` (the convention of
+        :class:`~minireg.methods.RegistrationMethod`).
 
         Args:
             source: ``(N, 3)`` centred source cloud, metres (or ``(B, N, 3)``: looped).

@@ -12,11 +12,12 @@ This is the one loop behind ``minireg eval`` and the notebooks.
 
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from tqdm.auto import tqdm
 
+from .methods import RegistrationMethod
 from .metrics import pose_errors
 from .results import ERROR_FIELDS, META_FIELDS, TE_FIELDS, EvalResult, _json_value, _scalar
 from .tables import table
@@ -53,12 +54,28 @@ def _run_batch(method, chunk, device):
     return list(H), (time.perf_counter() - start) * 1e3 / len(chunk)
 
 
-def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, batch_size=1):
+def _check_methods(methods):
+    """Raise ``TypeError`` unless ``methods`` maps names to callables, naming any that is not."""
+    if not isinstance(methods, Mapping):
+        raise TypeError(f"evaluate: 'methods' must be a dict {{name: method}}, "
+                        f"got {type(methods).__name__}")
+    for mname, method in methods.items():
+        if isinstance(method, type):  # callable, but calling it would build an instance
+            raise TypeError(f"evaluate: method {mname!r} is the class {method.__name__}; "
+                            "pass an instance of it")
+        if not isinstance(method, RegistrationMethod):
+            raise TypeError(f"evaluate: method {mname!r} is a {type(method).__name__}, not a "
+                            "registration method (a callable method(source, model) -> (4, 4))")
+
+
+def evaluate(methods: Mapping[str, RegistrationMethod], samples: Sequence[dict], progress=True,
+             device=None, warmup=1, name=None, batch_size=1):
     """Run each method on each sample (one pair per call by default) and collect the errors.
 
     Args:
-        methods: ``{name: method}``, ``method(source (N, 3), model (M, 3)) -> H (4, 4)``
-            (``T_model_from_source``); called under ``torch.no_grad()``.
+        methods: ``{name: method}``, each a :class:`~minireg.methods.RegistrationMethod`:
+            ``method(source (N, 3), model (M, 3)) -> H (4, 4)`` (``T_model_from_source``,
+            metres); called under ``torch.no_grad()``. Checked before any method runs.
         samples: sequence of sample dicts (``source``, ``model``, ``H0``, ``source_centroid``,
             ``obj_id``, ...; ``model_diameter`` and ``symmetric`` enable ADD(-S)).
         progress: show a tqdm bar per method (``leave=False``).
@@ -74,7 +91,13 @@ def evaluate(methods, samples, progress=True, device=None, warmup=1, name=None, 
         :class:`EvalResult`. A prediction that is non-finite or not a rotation gets ``None``
         errors (a miss); ``EvalResult.invalid`` counts them per method, and a warning names each
         method with any.
+    Raises:
+        TypeError: ``methods`` is not a dict, or one of its methods (named) is not callable or
+            is a class rather than an instance.
+        ValueError: no samples, ``batch_size < 1``, or a method returned something other than a
+            ``(4, 4)`` tensor (named, with the sample index).
     """
+    _check_methods(methods)
     if not isinstance(samples, Sequence):
         samples = list(samples)
     if not samples:

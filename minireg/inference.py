@@ -1,7 +1,7 @@
 """Registration with trained surrogates: checkpoints, and methods for the evaluation harness.
 
-A *method* is ``method(source (N, 3) or (B, N, 3), model (M, 3) or (B, M, 3)) -> H`` (predicted
-``T_model_from_source``), the interface the classical baselines share.
+A :class:`Registrar` is a :class:`~minireg.methods.RegistrationMethod` (``method(source, model) ->
+T_model_from_source``, single pairs or stacks), the interface the classical baselines share.
 """
 
 import json
@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 
 from .diffusion import DiffusionConfig, ReverseOptions, register
+from .methods import RegistrationMethod
 from .nets import build_surrogate
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -20,12 +21,13 @@ CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 _EXPERIMENTS = ("SHIPPED", "card_points", "shipped_methods", "ablation_methods")
 
 
-class Registrar:
+class Registrar(RegistrationMethod):
     """A trained surrogate used either once (``steps=1``, plain / DiffAug) or through Alg. 2.
 
-    Calling it with ``source (N, 3)`` and ``model (M, 3)`` returns one ``(4, 4)`` pose; with
-    ``(B, N, 3)`` and ``(B, M, 3)`` stacks, ``(B, 4, 4)``. The clouds (metres) may be tensors or
-    array-likes (numpy arrays, nested lists); they are converted to the network's dtype and device.
+    A :class:`~minireg.methods.RegistrationMethod` (its shapes and units): ``source (N, 3)`` and
+    ``model (M, 3)`` give one ``(4, 4)`` pose; ``(B, N, 3)`` and ``(B, M, 3)`` stacks, ``(B, 4, 4)``
+    (``batched``: the harness may time it per batch). The clouds may be tensors or array-likes
+    (numpy arrays, nested lists); they are converted to the network's dtype and device.
 
     Args:
         net: a surrogate network (``minireg.nets``).

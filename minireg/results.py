@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .metrics import map_at, paired_bootstrap
+from .metrics import METRICS, paired_bootstrap, summary_metrics
 
-ERROR_FIELDS = ("re_deg", "te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2", "add_cm", "add_pass",
-                "time_ms")
+ERROR_FIELDS = tuple(METRICS)  # the fields stored per instance, from the metrics registry
 META_FIELDS = ("obj_id", "scene_id", "im_id", "visib_fract", "model_diameter", "symmetric")
-TE_FIELDS = {"te_cm": "cm", "te2_cm2": "cm²", "te_cam_cm": "cm (cam)", "te_cam2_cm2": "cm² (cam)"}
+#: The translation errors a summary / table may use, with their column label.
+TE_FIELDS = {f: m.label for f, m in METRICS.items() if m.group == "te"}
 _FORMAT = "minireg.EvalResult/1"
 
 
@@ -108,17 +108,18 @@ class EvalResult:
         return torch.tensor([math.nan if v is None else float(v) for v in vals],
                             dtype=torch.float64)
 
-    def summary(self, method, te_field="te_cm", re_thresholds=(5, 10), te_thresholds=(1, 2),
+    def summary(self, method, te_field="te_cm", re_thresholds=None, te_thresholds=None,
                 obj_id=None):
-        """Table-1 numbers for one method (optionally one object).
+        """Table-1 numbers for one method (optionally one object), as the metrics registry
+        (:data:`minireg.metrics.METRICS`) defines them.
 
         Args:
             method: method name.
             te_field: ``"te_cm"`` (H0, Euclidean; default), ``"te2_cm2"`` (the paper's squared
                 form, thresholds then in cm^2), ``"te_cam_cm"`` (camera frame) or
                 ``"te_cam2_cm2"`` (camera frame, squared: the reference code's scoring).
-            re_thresholds: degrees.
-            te_thresholds: cm (or cm^2).
+            re_thresholds: degrees; default the registry's ``(5, 10)``.
+            te_thresholds: cm (or cm^2); default the registry's ``(1, 2)``.
             obj_id: restrict to one object.
         Returns:
             dict with ``n``, ``re_{thr}deg`` and ``te_{thr}cm`` fractions (e.g. ``re_5deg``,
@@ -131,18 +132,15 @@ class EvalResult:
             ``te_cam_cm`` but cm^2 for ``te2_cm2`` / ``te_cam2_cm2`` (``te_1cm`` is then
             "TE^2 < 1 cm^2"). ``te_median`` is likewise in the unit of ``te_field``.
         """
-        if te_field not in TE_FIELDS:
-            raise ValueError(f"te_field must be one of {list(TE_FIELDS)}, got {te_field!r}")
-        re = self.values(method, "re_deg", obj_id)
-        te = self.values(method, te_field, obj_id)
-        out = {"n": int(re.numel())}
-        out.update({f"re_{t:g}deg": v for t, v in map_at(re, re_thresholds).items()})
-        out.update({f"te_{t:g}cm": v for t, v in map_at(te, te_thresholds).items()})
-        add = self.values(method, "add_pass", obj_id)
-        out["add_01d"] = add.nanmean().item() if add.isfinite().any() else math.nan
-        out["time_ms"] = self.values(method, "time_ms", obj_id).mean().item()
-        out["re_median_deg"] = re.nanmedian().item() if re.numel() else math.nan
-        out["te_median"] = te.nanmedian().item() if te.numel() else math.nan
+        shown = summary_metrics(te_field)
+        thresholds = {"re_deg": re_thresholds, te_field: te_thresholds}
+        vals = {m.field: self.values(method, m.field, obj_id) for m in shown}
+        out = {"n": int(vals[shown[0].field].numel())}
+        for m in shown:
+            out.update(m.summarise(vals[m.field], thresholds.get(m.field)))
+        for m in (m for m in shown if m.median):
+            v = vals[m.field]
+            out[m.median] = v.nanmedian().item() if v.numel() else math.nan
         return out
 
     def paired_bootstrap(self, a, b, name="re_deg", threshold=5.0, **kwargs):

@@ -1,25 +1,23 @@
 """Table 1 rendering of :class:`~minireg.results.EvalResult` s: markdown or CSV.
 
 ``table(results)`` renders the paper's Table 1 layout: one row per method, one column block per
-dataset with the fractions below 5 and 10 deg, 1 and 2 cm, and the mean time per pair in ms.
+dataset with the fractions below 5 and 10 deg, 1 and 2 cm, and the mean time per pair in ms (the
+columns of the metrics registry, :data:`minireg.metrics.METRICS`).
 """
 
 import csv
 import io
 import math
 
-from .results import TE_FIELDS, EvalResult
+from .metrics import summary_metrics
+from .results import EvalResult
 
 
 def _columns(te_field, show_add, show_time):
-    unit = TE_FIELDS[te_field]
-    cols = [("5°", "re_5deg"), ("10°", "re_10deg"), (f"1{unit}", "te_1cm"),
-            (f"2{unit}", "te_2cm")]
-    if show_add:
-        cols.append(("ADD(-S)", "add_01d"))
-    if show_time:
-        cols.append(("ms", "time_ms"))
-    return cols
+    """``[(label, summary key)]`` of one block, from the metrics registry; two are optional."""
+    shown = {"add_pass": show_add, "time_ms": show_time}
+    return [col for m in summary_metrics(te_field) if shown.get(m.field, True)
+            for col in m.columns()]
 
 
 def _fmt(v):

@@ -294,9 +294,34 @@ def test_table_squared_and_per_object_snapshot():
         "| B      |      2 | 2 | 0.00 | 0.00 | 0.50 | 0.50 |  2.50 |\n")
 
 
+def test_a_new_metric_is_one_registry_line(monkeypatch):
+    """The worked example of docs/architecture.md: a registry entry gives a summary key and a
+    column; with the field stored per instance (its PoseErrors field) that is all."""
+    from minireg import metrics
+    res = hand_result()
+    for m, chamfer in (("A", [0.2, 0.4, 3.0, None]), ("B", [5.0] * 4)):
+        res.errors[m]["chamfer_cm"] = chamfer
+    monkeypatch.setitem(metrics.METRICS, "chamfer_cm", metrics.Metric(
+        "chamfer_cm", "cm", "below", "chamfer_{thr:g}cm", (0.5,), "cm CD"))
+    assert res.summary("A")["chamfer_0.5cm"] == 0.5  # None (undefined) is a miss
+    assert table(res, fmt="csv", show_time=False).splitlines() == [
+        "Method,5°,10°,1cm,2cm,0.5cm CD", "A,0.50,0.75,0.25,0.75,0.50", "B,0.25,0.25,0.50,0.50,0.00"]
+
+
+def test_an_unknown_te_field_is_named():
+    for call in (lambda: table(hand_result(), te_field="te_mm"),
+                 lambda: hand_result().summary("A", te_field="te_mm")):
+        with pytest.raises(ValueError, match="te_field must be one of .*got 'te_mm'"):
+            call()
+
+
 def test_split_modules_are_re_exported_from_evaluate():
     from minireg import evaluate as ev
     from minireg import results, tables
     assert ev.EvalResult is results.EvalResult and ev.table is tables.table
     assert (ev.ERROR_FIELDS, ev.META_FIELDS, ev.TE_FIELDS) == (
         results.ERROR_FIELDS, results.META_FIELDS, results.TE_FIELDS)
+    assert results.ERROR_FIELDS == ("re_deg", "te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2",
+                                    "add_cm", "add_pass", "time_ms")  # saved JSON field order
+    assert results.TE_FIELDS == {"te_cm": "cm", "te2_cm2": "cm²", "te_cam_cm": "cm (cam)",
+                                 "te_cam2_cm2": "cm² (cam)"}

@@ -9,6 +9,8 @@ import torch
 from minireg import frames
 from minireg.lie import random_se3, se3_exp, se3_inverse, so3_exp
 from minireg.metrics import (
+    METRICS,
+    Metric,
     PoseErrors,
     add_error,
     map_at,
@@ -16,6 +18,7 @@ from minireg.metrics import (
     paired_bootstrap,
     pose_errors,
     rotation_error_deg,
+    summary_metrics,
     translation_error_cm,
 )
 
@@ -338,3 +341,53 @@ def test_paired_bootstrap_counts_and_interval():
     assert many["diff"] == pytest.approx(0.75) and many["low"] > 0.5  # a clear gain excludes 0
     with pytest.raises(ValueError, match="one length"):
         paired_bootstrap(a, b[:3], 5)
+
+
+# ---- the metrics registry ------------------------------------------------------------------------
+
+def test_registry_and_pose_errors_name_the_same_fields():
+    pose_fields = [f for f in PoseErrors.__dataclass_fields__ if f != "valid"]
+    assert set(METRICS) - {"time_ms"} == set(pose_fields)  # time_ms: the harness's timing
+    suffix = {"deg": "_deg", "cm": "_cm", "cm^2": "_cm2", "ms": "_ms", "": "_pass"}
+    for field, metric in METRICS.items():
+        assert metric.field == field and field.endswith(suffix[metric.unit]), field
+
+
+def test_registry_keeps_the_summary_keys_and_column_labels():
+    """Committed notebook outputs and shipped cards read these exact keys and labels."""
+    keys = {te: [k for m in summary_metrics(te) for k in m.summarise(torch.zeros(2))] + [
+        m.median for m in summary_metrics(te) if m.median] for te in
+        ("te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2")}
+    expected = ["re_5deg", "re_10deg", "te_1cm", "te_2cm", "add_01d", "time_ms", "re_median_deg",
+                "te_median"]
+    assert all(k == expected for k in keys.values())  # te_1cm on the cm^2 fields too (documented)
+    labels = {te: [c for m in summary_metrics(te) for c, _ in m.columns()] for te in keys}
+    assert labels["te_cm"] == ["5°", "10°", "1cm", "2cm", "ADD(-S)", "ms"]
+    assert labels["te_cam2_cm2"][2:4] == ["1cm² (cam)", "2cm² (cam)"]
+    assert METRICS["add_cm"].columns() == [] and METRICS["add_cm"].summarise(torch.ones(2)) == {}
+
+
+def test_metric_summaries_reduce_as_documented():
+    vals = torch.tensor([1.0, 4.0, math.nan, 7.0], dtype=torch.float64)
+    assert METRICS["re_deg"].summarise(vals) == {"re_5deg": 0.5, "re_10deg": 0.75}
+    assert METRICS["te_cm"].summarise(vals, thresholds=[4.5]) == {"te_4.5cm": 0.5}
+    passed = torch.tensor([1.0, 0.0, math.nan, 1.0], dtype=torch.float64)
+    assert METRICS["add_pass"].summarise(passed) == {"add_01d": pytest.approx(2 / 3)}
+    assert math.isnan(METRICS["add_pass"].summarise(torch.full((2,), math.nan))["add_01d"])
+    assert METRICS["time_ms"].summarise(torch.tensor([1.0, 3.0])) == {"time_ms": 2.0}
+
+
+def test_bad_registry_entries_name_the_metric():
+    with pytest.raises(ValueError, match="Metric 'chamfer_cm': summary must be None, 'below'"):
+        Metric("chamfer_cm", "cm", "max", "chamfer")
+    with pytest.raises(ValueError, match="Metric 'chamfer_cm': summary must be .* with a key"):
+        Metric("chamfer_cm", "cm", "mean")
+    with pytest.raises(ValueError, match="Metric 'chamfer_cm': a 'below' metric needs thresholds"):
+        Metric("chamfer_cm", "cm", "below", "chamfer_{thr:g}cm")
+    with pytest.raises(ValueError, match="Metric 'chamfer_cm': a 'below' metric needs .* key"):
+        Metric("chamfer_cm", "cm", "below", "chamfer_cm", (1, 2))
+    from minireg.metrics import _registry
+    with pytest.raises(ValueError, match=r"field\(s\) \['re_deg'\] registered more than once"):
+        _registry(METRICS["re_deg"], METRICS["te_cm"], METRICS["re_deg"])
+    with pytest.raises(ValueError, match="te_field must be one of .*got 'te_mm'"):
+        summary_metrics("te_mm")
