@@ -31,6 +31,44 @@ def bop_filename(method, dataset, split="test"):
     return f"{slug}_{dataset}-{split}.csv"
 
 
+def bop_results_paths(dest, methods, dataset, split="test"):
+    """Where the BOP results CSV of each of ``methods`` goes.
+
+    Args:
+        dest: a ``.csv`` file (one method only) or a folder, which gets one
+            :func:`bop_filename` file per method.
+        methods: the method names, in order.
+        dataset: the BOP dataset name in the filenames (``tudl``, ``lmo``, ...).
+        split: the split in the filenames.
+    Returns:
+        ``{method: Path}``.
+    Raises:
+        ValueError: naming ``dest`` when it is a ``.csv`` file and there are several methods.
+    """
+    dest, methods = Path(dest), list(methods)
+    if dest.suffix != ".csv":
+        return {m: dest / bop_filename(m, dataset, split) for m in methods}
+    if len(methods) > 1:
+        raise ValueError(f"{dest}: {len(methods)} methods ran; give a folder (one BOP-named file "
+                         "per method) or select one method")
+    return {m: dest for m in methods}
+
+
+def write_method_results(paths, result, samples):
+    """Write each method's :func:`bop_rows` to its file in ``paths`` (:func:`bop_results_paths`).
+
+    Args:
+        paths: ``{method: Path}``; every method must be in ``result``.
+        result: an :class:`~minireg.evaluate.EvalResult` of ``samples``.
+        samples: the sample dicts ``result`` ran on, in order.
+    Returns:
+        ``paths``, once every file is written.
+    """
+    for method, path in paths.items():
+        write_bop_results(path, bop_rows(result, method, samples))
+    return paths
+
+
 def bop_rows(result, method, samples):
     """The BOP rows of ``method`` in an :class:`~minireg.evaluate.EvalResult` of ``samples``.
 

@@ -1,5 +1,8 @@
 """Batched, differentiable maps on SO(3) and SE(3).
 
+One file on purpose, though over ~300 lines: the course reads it as one piece, the SO(3) maps
+then the SE(3) maps built on them, each a closed form with no hand-written Jacobian.
+
 Conventions (stated once, tested in ``tests/test_lie.py``):
 
 * A twist ``xi`` in se(3) is a ``(..., 6)`` tensor ``(rho, phi)``: **translation first**, then

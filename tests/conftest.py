@@ -3,6 +3,8 @@
 import pytest
 import torch
 
+from minireg.lie import random_se3
+
 
 @pytest.fixture(scope="module")
 def one_thread():
@@ -11,3 +13,44 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def make_tiny_bop():
+    """``make(root, splits, seed)``: a synthetic BOP dataset of the primitive objects at ``root``
+    (``splits``: ``{split: (scenes, images per scene)}``), objects 0.4 to 0.7 m from the camera."""
+    from minireg.data import synthetic as synth  # the renderer: only for the tests that use it
+
+    config = synth.SynthConfig(layout=synth.SceneLayout(z_range=(0.4, 0.7)))
+
+    def make(root, splits, seed):
+        return synth.make_synthetic_bop(root, synth.primitive_objects(), splits, seed=seed,
+                                        config=config)
+
+    return make
+
+
+@pytest.fixture(scope="module")
+def tiny_bop_seed11(make_tiny_bop, tmp_path_factory):
+    """A tiny BOP dataset, seed 11: ``test`` 1 scene of 5 images, ``train_synt`` 1 scene of 4."""
+    return make_tiny_bop(tmp_path_factory.mktemp("pairs") / "ds",
+                         {"test": (1, 5), "train_synt": (1, 4)}, seed=11)
+
+
+@pytest.fixture(scope="module")
+def tiny_bop_seed3(make_tiny_bop, tmp_path_factory):
+    """A tiny BOP dataset, seed 3: ``test`` 1 scene of 4 images, ``train_synt`` 1 scene of 2."""
+    return make_tiny_bop(tmp_path_factory.mktemp("synth") / "ds",
+                         {"test": (1, 4), "train_synt": (1, 2)}, seed=3)
+
+
+@pytest.fixture(scope="session")
+def random_poses():
+    """``poses(n=20, seed=0, dtype=torch.float32)``: ``(n, 4, 4)`` random transforms, uniform
+    rotations and translations of std 0.05 (m), the same for the same ``seed``."""
+
+    def poses(n=20, seed=0, dtype=torch.float32):
+        generator = torch.Generator().manual_seed(seed)
+        return random_se3(n, trans_scale=0.05, generator=generator, dtype=dtype)
+
+    return poses

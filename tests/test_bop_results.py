@@ -6,9 +6,11 @@ import torch
 from minireg.bop_results import (
     HEADER,
     bop_filename,
+    bop_results_paths,
     bop_rows,
     read_bop_results,
     write_bop_results,
+    write_method_results,
 )
 from minireg.evaluate import evaluate
 from minireg.frames import cam_T_m2c_to_H0
@@ -80,3 +82,29 @@ def test_bad_files_and_arguments_are_named(tmp_path):
     with pytest.raises(ValueError, match="1 samples for 2 results"):
         bop_rows(result, "GT", samples[:1])
     assert bop_filename("Diff-DCP (5 steps)", "lmo") == "Diff-DCP-5-steps_lmo-test.csv"
+
+
+def test_one_file_per_method_in_a_folder_or_one_csv_for_one_method(tmp_path):
+    samples = _samples(4)
+    truth = _ground_truth(samples)
+    result = evaluate({"GT": truth, "GT again": truth}, samples, progress=False, warmup=0)
+    paths = bop_results_paths(tmp_path, result.methods, "lmo")
+    assert paths == {"GT": tmp_path / "GT_lmo-test.csv",
+                     "GT again": tmp_path / "GT-again_lmo-test.csv"}
+    assert write_method_results(paths, result, samples) == paths
+    for method, path in paths.items():
+        assert len(read_bop_results(path)) == 4, method
+    one = bop_results_paths(tmp_path / "mine.csv", ["GT"], "lmo")
+    assert one == {"GT": tmp_path / "mine.csv"}
+    write_method_results(one, result, samples)
+    assert (tmp_path / "mine.csv").read_text() == paths["GT"].read_text()
+
+
+def test_one_csv_for_several_methods_is_refused_before_writing(tmp_path):
+    with pytest.raises(ValueError, match=r"r\.csv: 2 methods ran; give a folder"):
+        bop_results_paths(tmp_path / "r.csv", ["DCP", "ICP"], "tudl")
+    samples = _samples(2)
+    result = evaluate({"GT": _ground_truth(samples)}, samples, progress=False, warmup=0)
+    with pytest.raises(ValueError, match="no poses of method 'DCP'"):  # a method that did not run
+        write_method_results({"DCP": tmp_path / "d.csv"}, result, samples)
+    assert list(tmp_path.iterdir()) == []

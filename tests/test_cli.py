@@ -17,7 +17,7 @@ def test_help_lists_the_commands():
         assert cmd in res.stdout
 
 
-def test_train_flags_reach_the_config():
+def test_train_flags_parse():
     args = build_parser().parse_args(["train", "--model", "rpmnet", "--mode", "plain", "--T", "50",
                                       "--schedule", "linear", "--gamma-rot", "0.05"])
     assert (args.model, args.mode, args.T, args.schedule, args.gamma_rot) == \

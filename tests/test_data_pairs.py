@@ -14,33 +14,23 @@ from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader
 
 from minireg.data import bop
-from minireg.data import synthetic as synth
 from minireg.data.dataset import Augment, PairDataset
 from minireg.data.pairs import build_pairs
 from minireg.frames import H0_to_cam_T_m2c
 from minireg.lie import transform_points
 
-CONFIG = synth.SynthConfig(layout=synth.SceneLayout(z_range=(0.4, 0.7)))
 SMALL = {"n_source": 128, "n_model": 256, "cache": False}
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pairs") / "ds"
-    synth.make_synthetic_bop(root, synth.primitive_objects(), {"test": (1, 5), "train_synt": (1, 4)},
-                             seed=11, config=CONFIG)
-    return root
-
-
-@pytest.fixture(scope="module")
-def test_pairs(tiny):
-    return build_pairs(tiny, "test", cache=False)
+def test_pairs(tiny_bop_seed11):
+    return build_pairs(tiny_bop_seed11, "test", cache=False)
 
 
 @pytest.fixture
-def copy(tiny, tmp_path):
+def copy(tiny_bop_seed11, tmp_path):
     dst = tmp_path / "ds"
-    shutil.copytree(tiny, dst)
+    shutil.copytree(tiny_bop_seed11, dst)
     return dst
 
 
@@ -48,20 +38,20 @@ def _n_targets(root):
     return len(bop.read_targets(root / "test_targets_bop19.json"))
 
 
-def test_H0_maps_source_onto_model_surface(tiny, test_pairs):
-    assert len(test_pairs) == _n_targets(tiny) >= 10
+def test_H0_maps_source_onto_model_surface(tiny_bop_seed11, test_pairs):
+    assert len(test_pairs) == _n_targets(tiny_bop_seed11) >= 10
     dense = {}
     for s in test_pairs:
         if s["obj_id"] not in dense:
-            mesh = bop.load_model_mesh(bop.BopPaths.from_root(tiny).model(s["obj_id"]))
+            mesh = bop.load_model_mesh(bop.BopPaths.from_root(tiny_bop_seed11).model(s["obj_id"]))
             dense[s["obj_id"]] = cKDTree(trimesh.sample.sample_surface(mesh, 100_000, seed=1)[0]
                                          * 1e-3)
         dist, _ = dense[s["obj_id"]].query(transform_points(s["H0"], s["source"]).numpy())
         assert dist.mean() < 3e-3, f"instance {s['scene_id']}/{s['im_id']}/{s['inst_id']}"
 
 
-def test_bop_pose_round_trips(tiny, test_pairs):
-    scene = bop.read_scene(bop.BopPaths.from_root(tiny), "test", 1)
+def test_bop_pose_round_trips(tiny_bop_seed11, test_pairs):
+    scene = bop.read_scene(bop.BopPaths.from_root(tiny_bop_seed11), "test", 1)
     for s in test_pairs:
         back = H0_to_cam_T_m2c(s["H0"].double(), s["source_centroid"].double())
         torch.testing.assert_close(back.float(), s["cam_T_m2c"], atol=1e-5, rtol=0)
@@ -80,45 +70,44 @@ def test_sample_contract(test_pairs):
     assert list(test_pairs) == test_pairs.samples and len(test_pairs) == len(test_pairs.samples)
 
 
-def test_seeded_and_deterministic(tiny):
-    a, b = build_pairs(tiny, seed=5, **SMALL), build_pairs(tiny, seed=5, **SMALL)
-    c = build_pairs(tiny, seed=6, **SMALL)
+def test_seeded_and_deterministic(tiny_bop_seed11):
+    a, b, c = (build_pairs(tiny_bop_seed11, seed=seed, **SMALL) for seed in (5, 5, 6))
     assert torch.equal(a[3]["source"], b[3]["source"]) and torch.equal(a[3]["model"], b[3]["model"])
     assert not torch.equal(a[3]["source"], c[3]["source"])
 
 
-def test_resampling_with_replacement_is_counted(tiny):
-    pairs = build_pairs(tiny, n_source=50_000, n_model=64, cache=False)
+def test_resampling_with_replacement_is_counted(tiny_bop_seed11):
+    pairs = build_pairs(tiny_bop_seed11, n_source=50_000, n_model=64, cache=False)
     assert pairs.report.n_resampled == len(pairs) > 0
     assert "with replacement" in str(pairs.report)
 
 
-def test_training_split_filters(tiny):
-    pairs = build_pairs(tiny, "train_synt", targets=None, **SMALL)
-    paths = bop.BopPaths.from_root(tiny)
+def test_training_split_filters(tiny_bop_seed11):
+    pairs = build_pairs(tiny_bop_seed11, "train_synt", targets=None, **SMALL)
+    paths = bop.BopPaths.from_root(tiny_bop_seed11)
     scene = bop.read_scene(paths, "train_synt", 1, need_info=True)
     n_all = sum(len(v) for v in scene.gt.values())
     rep = pairs.report
     assert len(pairs) + sum(rep.skipped.values()) + sum(rep.filtered.values()) == n_all
     assert all(s["visib_fract"] >= 0.5 for s in pairs)
-    strict = build_pairs(tiny, "train_synt", targets=None, min_valid_px=10**9, **SMALL)
+    strict = build_pairs(tiny_bop_seed11, "train_synt", targets=None, min_valid_px=10**9, **SMALL)
     assert len(strict) == 0 and strict.report.filtered["few_valid_pixels"] > 0
-    only = build_pairs(tiny, "train_synt", targets=None, obj_ids=[2], **SMALL)
+    only = build_pairs(tiny_bop_seed11, "train_synt", targets=None, obj_ids=[2], **SMALL)
     assert {s["obj_id"] for s in only} == {2} and only.report.filtered["obj_id_not_selected"] > 0
 
 
-def test_cache_hit_on_second_call(tiny, tmp_path):
+def test_cache_hit_on_second_call(tiny_bop_seed11, tmp_path):
     t0 = time.perf_counter()
-    first = build_pairs(tiny, cache_dir=tmp_path)
+    first = build_pairs(tiny_bop_seed11, cache_dir=tmp_path)
     t1 = time.perf_counter()
-    second = build_pairs(tiny, cache_dir=tmp_path)
+    second = build_pairs(tiny_bop_seed11, cache_dir=tmp_path)
     t2 = time.perf_counter()
     assert not first.from_cache and second.from_cache and first.cache_path == second.cache_path
     assert t2 - t1 < 0.5 * (t1 - t0)
     for a, b in zip(first, second):
         assert torch.equal(a["source"], b["source"]) and torch.equal(a["H0"], b["H0"])
     assert str(first.report) == str(second.report)
-    other = build_pairs(tiny, cache_dir=tmp_path, n_source=256)
+    other = build_pairs(tiny_bop_seed11, cache_dir=tmp_path, n_source=256)
     assert not other.from_cache and other.cache_path != first.cache_path
 
 
@@ -205,9 +194,9 @@ def test_missing_scene_gt_raises_naming_it(copy):
         build_pairs(copy, **SMALL)
 
 
-def test_too_few_points(tiny):
-    pairs = build_pairs(tiny, min_points=10**7, **SMALL)
-    assert len(pairs) == 0 and pairs.report.skipped["too_few_points"] == _n_targets(tiny)
+def test_too_few_points(tiny_bop_seed11):
+    pairs = build_pairs(tiny_bop_seed11, min_points=10**7, **SMALL)
+    assert len(pairs) == 0 and pairs.report.skipped["too_few_points"] == _n_targets(tiny_bop_seed11)
 
 
 # ---- PairDataset ----------------------------------------------------------------------------
@@ -317,17 +306,18 @@ CORRUPTIONS = {
 
 
 @pytest.mark.parametrize("corrupt", CORRUPTIONS)
-def test_corrupt_cache_warns_once_and_is_rebuilt(tiny, tmp_path, corrupt):
-    first = build_pairs(tiny, cache_dir=tmp_path, **CACHED)
+def test_corrupt_cache_warns_once_and_is_rebuilt(tiny_bop_seed11, tmp_path, corrupt):
+    first = build_pairs(tiny_bop_seed11, cache_dir=tmp_path, **CACHED)
     CORRUPTIONS[corrupt](first.cache_path)
     with pytest.warns(UserWarning) as caught:
-        again = build_pairs(tiny, cache_dir=tmp_path, **CACHED)
+        again = build_pairs(tiny_bop_seed11, cache_dir=tmp_path, **CACHED)
     ours = [w for w in caught if "pair cache" in str(w.message)]
     assert len(ours) == 1 and str(first.cache_path) in str(ours[0].message)
     assert "\n" not in str(ours[0].message) and "rebuilding" in str(ours[0].message)
     assert not again.from_cache and len(again) == len(first)
     assert torch.equal(again[0]["source"], first[0]["source"])
-    assert build_pairs(tiny, cache_dir=tmp_path, **CACHED).from_cache  # rewritten, readable
+    rewritten = build_pairs(tiny_bop_seed11, cache_dir=tmp_path, **CACHED)
+    assert rewritten.from_cache  # the rebuilt cache was written and reads back
 
 
 # ---- issue 11: targets, scene_gt_info, rotations --------------------------------------------
@@ -419,18 +409,19 @@ def test_pair_config_keeps_the_cache_key_of_the_keyword_settings():
     assert PairConfig(obj_ids=[], scene_ids=()).key()["obj_ids"] is None  # empty = no selection
 
 
-def test_build_pairs_takes_a_config_or_keywords_alike(tiny):
+def test_build_pairs_takes_a_config_or_keywords_alike(tiny_bop_seed11):
     from minireg.data.pairs import PairConfig
-    by_kw = build_pairs(tiny, seed=5, **SMALL)
+    by_kw = build_pairs(tiny_bop_seed11, seed=5, **SMALL)
     config = PairConfig(n_source=128, n_model=256, seed=1)
-    by_config = build_pairs(tiny, "test", "test_targets_bop19.json", config, seed=5, cache=False)
+    by_config = build_pairs(tiny_bop_seed11, "test", "test_targets_bop19.json", config, seed=5,
+                            cache=False)
     assert by_kw.params == by_config.params
     assert all(torch.equal(a["source"], b["source"]) for a, b in zip(by_kw, by_config, strict=True))
     assert config.seed == 1  # frozen: the override made a copy
 
 
-def test_build_pairs_rejects_a_bad_config_or_unknown_setting(tiny):
+def test_build_pairs_rejects_a_bad_config_or_unknown_setting(tiny_bop_seed11):
     with pytest.raises(TypeError, match=r"config must be a PairConfig or None, got int"):
-        build_pairs(tiny, "test", "test_targets_bop19.json", 512)
+        build_pairs(tiny_bop_seed11, "test", "test_targets_bop19.json", 512)
     with pytest.raises(TypeError, match=r"unknown setting\(s\) \['crop'\]"):
-        build_pairs(tiny, crop=True, cache=False)
+        build_pairs(tiny_bop_seed11, crop=True, cache=False)

@@ -15,21 +15,13 @@ LAYOUT = synth.SceneLayout(z_range=(0.4, 0.7))
 CONFIG = synth.SynthConfig(layout=LAYOUT)
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("synth") / "ds"
-    synth.make_synthetic_bop(root, synth.primitive_objects(), {"test": (1, 4), "train_synt": (1, 2)},
-                             seed=3, config=CONFIG)
-    return root
-
-
 def _depth(root, split, scene, im):
     return bop.read_depth_mm(bop.BopPaths.from_root(root).depth(split, scene, im), 1.0)
 
 
-def test_layout_is_complete_bop(tiny):
-    paths = bop.BopPaths.from_root(tiny)
-    cam = bop.read_camera_json(tiny)
+def test_layout_is_complete_bop(tiny_bop_seed3):
+    paths = bop.BopPaths.from_root(tiny_bop_seed3)
+    cam = bop.read_camera_json(tiny_bop_seed3)
     assert (cam["width"], cam["height"]) == (640, 480)
     np.testing.assert_allclose(cam["K"], [[515, 0, 321.566], [0, 515, 214.08], [0, 0, 1]])
     infos = bop.read_models_info(paths.models_dir)
@@ -50,25 +42,25 @@ def test_layout_is_complete_bop(tiny):
             for g in insts:
                 assert paths.mask(split, 1, im_id, g.inst_id).is_file()
                 assert paths.mask(split, 1, im_id, g.inst_id, visib=False).is_file()
-    targets = bop.read_targets(tiny / "test_targets_bop19.json")
+    targets = bop.read_targets(tiny_bop_seed3 / "test_targets_bop19.json")
     assert targets and all(t.inst_count == 1 for t in targets)
 
 
-def test_generation_is_deterministic(tiny, tmp_path):
-    objs = synth.primitive_objects()
-    again = synth.make_synthetic_bop(tmp_path / "a", objs, {"test": (1, 4)}, seed=3, config=CONFIG)
-    other = synth.make_synthetic_bop(tmp_path / "b", objs, {"test": (1, 4)}, seed=4, config=CONFIG)
+def test_generation_is_deterministic(make_tiny_bop, tiny_bop_seed3, tmp_path):
+    tiny = tiny_bop_seed3
+    again = make_tiny_bop(tmp_path / "a", {"test": (1, 4)}, seed=3)  # tiny's seed and test split
+    other = make_tiny_bop(tmp_path / "b", {"test": (1, 4)}, seed=4)
     for name in ("scene_gt.json", "scene_gt_info.json"):
         assert (again / "test/000001" / name).read_text() == (tiny / "test/000001" / name).read_text()
     np.testing.assert_array_equal(_depth(again, "test", 1, 2), _depth(tiny, "test", 1, 2))
     assert not np.array_equal(_depth(other, "test", 1, 2), _depth(tiny, "test", 1, 2))
 
 
-def test_masks_and_visible_fractions(tiny):
-    paths = bop.BopPaths.from_root(tiny)
+def test_masks_and_visible_fractions(tiny_bop_seed3):
+    paths = bop.BopPaths.from_root(tiny_bop_seed3)
     info = json.loads((paths.scene_dir("test", 1) / "scene_gt_info.json").read_text())
     for im_id, rows in info.items():
-        depth = _depth(tiny, "test", 1, int(im_id))
+        depth = _depth(tiny_bop_seed3, "test", 1, int(im_id))
         union = np.zeros(depth.shape, bool)
         for inst, row in enumerate(rows):
             m = bop.read_mask(paths.mask("test", 1, int(im_id), inst, visib=False))

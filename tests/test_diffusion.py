@@ -17,19 +17,15 @@ from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.schedules import cosine_schedule, linear_schedule
 
 
-def _poses(n, seed=0, dtype=torch.float32):
-    return random_se3(n, trans_scale=0.05, generator=torch.Generator().manual_seed(seed), dtype=dtype)
-
-
 def _translations(t):
     H = torch.eye(4, dtype=t.dtype).repeat(t.shape[0], 1, 1)
     H[:, :3, 3] = t
     return H
 
 
-def test_q_sample_without_noise_is_the_interpolation():
+def test_q_sample_without_noise_is_the_interpolation(random_poses):
     s = cosine_schedule(200)
-    H0 = _poses(16)
+    H0 = random_poses(16)
     zero = torch.zeros(16, 6)
     torch.testing.assert_close(q_sample(H0, 0, s, noise=zero), H0, atol=2e-6, rtol=0)
     t = torch.randint(1, 201, (16,), generator=torch.Generator().manual_seed(1))
@@ -74,9 +70,9 @@ def test_H_T_is_centred_on_the_identity():
     torch.testing.assert_close(xi.std(0), torch.full((6,), 0.1), rtol=0.03, atol=0)
 
 
-def test_posterior_mean_endpoints_and_sample_spread():
+def test_posterior_mean_endpoints_and_sample_spread(random_poses):
     s = cosine_schedule(50)
-    H0, Ht = _poses(8, 6), _poses(8, 7)
+    H0, Ht = random_poses(8, 6), random_poses(8, 7)
     torch.testing.assert_close(posterior_mean(H0, Ht, 1, s), H0, atol=2e-6, rtol=0)  # lambda_0 = 1
     g = torch.Generator().manual_seed(8)
     n = 20_000
@@ -88,9 +84,9 @@ def test_posterior_mean_endpoints_and_sample_spread():
     torch.testing.assert_close(xi.std(0), torch.full((6,), expect, dtype=xi.dtype), rtol=0.03, atol=0)
 
 
-def test_reverse_step_estimates_H0_by_eq11():
+def test_reverse_step_estimates_H0_by_eq11(random_poses):
     s = cosine_schedule(5)
-    H0, Ht = _poses(8, 9), _poses(8, 10)
+    H0, Ht = random_poses(8, 9), random_poses(8, 10)
     pred = H0 @ se3_inverse(Ht)  # the ideal surrogate output
     torch.testing.assert_close(reverse_step(pred, Ht, 3, s), posterior_mean(H0, Ht, 3, s))
     g = torch.Generator().manual_seed(0)
@@ -103,10 +99,10 @@ def test_reverse_step_estimates_H0_by_eq11():
                                    posterior_mean(pred @ Ht, Ht, 1, sched), atol=2e-6, rtol=0)
 
 
-def test_reverse_step_int_time_matches_per_sample_times():
+def test_reverse_step_int_time_matches_per_sample_times(random_poses):
     """The reverse loop passes t as an int (floats for the coefficients); (B,) tensors agree."""
     s = cosine_schedule(5)
-    H0, Ht = _poses(4, 11), _poses(4, 12)
+    H0, Ht = random_poses(4, 11), random_poses(4, 12)
     pred = H0 @ se3_inverse(Ht)
     for t in (1, 3, 5):
         tt = torch.full((4,), t)
@@ -190,8 +186,8 @@ def test_register_rejects_bad_clouds():
         register(lambda x, m: None, torch.zeros(2, 5, 3), torch.zeros(2, 5, 3), s, options=True)
 
 
-def test_every_form_of_gamma_gives_the_same_draw():
-    s, H0 = cosine_schedule(50), _poses(8)
+def test_every_form_of_gamma_gives_the_same_draw(random_poses):
+    s, H0 = cosine_schedule(50), random_poses(8)
     t, eps = torch.full((8,), 30), torch.randn(8, 6, generator=torch.Generator().manual_seed(1))
     config = DiffusionConfig(gamma=0.1, gamma_trans=0.025)
     vector = torch.tensor([0.025] * 3 + [0.1] * 3)
@@ -215,8 +211,8 @@ def test_every_form_of_gamma_gives_the_same_draw():
     (float("nan"), ValueError, "finite and >= 0"),
     (DiffusionConfig(gamma_rot=float("inf")), ValueError, "finite and >= 0"),
 ])
-def test_bad_gamma_is_named(bad, error, match):
-    s, H0 = cosine_schedule(5), _poses(2)
+def test_bad_gamma_is_named(bad, error, match, random_poses):
+    s, H0 = cosine_schedule(5), random_poses(2)
     with pytest.raises(error, match=match):
         q_sample(H0, 3, s, gamma=bad)
     with pytest.raises(error, match=match):

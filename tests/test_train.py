@@ -182,19 +182,19 @@ def test_unknown_checkpoint_names_the_shipped_ones():
 
 
 WORKER = textwrap.dedent("""
-    import sys, torch
-    sys.path.insert(0, {tests!r})
-    from test_train import TINY_DCP, _samples
+    import torch
     from minireg.train import TrainConfig, train
     torch.set_num_threads(1)
-    cfg = TrainConfig(model="dcp", epochs=2, batch_size=4, net_kwargs=TINY_DCP)
-    train(cfg, _samples(16), out_dir={out!r}, progress=False, device="cpu")
+    cfg = TrainConfig(model="dcp", epochs=2, batch_size=4, net_kwargs={net_kwargs!r})
+    train(cfg, torch.load({samples!r}), out_dir={out!r}, progress=False, device="cpu")
 """)
 
 
 def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
     script = tmp_path / "worker.py"
-    script.write_text(WORKER.format(tests=os.path.dirname(__file__), out=str(tmp_path / "run")))
+    torch.save(_samples(16), tmp_path / "samples.pt")  # the workers read the pairs, not this file
+    script.write_text(WORKER.format(net_kwargs=TINY_DCP, samples=str(tmp_path / "samples.pt"),
+                                    out=str(tmp_path / "run")))
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29533",
            str(script)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -1,0 +1,285 @@
+"""The flags of the ``minireg`` command line: value types, the parser, and the checks that run
+before any data is built or any network trained.
+
+:mod:`minireg.cli` runs the commands; this module only says which flags exist and which values they
+accept. A bad value ends in one ``usage ... error: argument --flag: ...`` line (exit code 2), never
+in a traceback. Each command's parser carries its check as ``args.check`` (flags that need each
+other or the file system).
+"""
+
+import argparse
+import functools
+import inspect
+import json
+import math
+from pathlib import Path
+
+#: ``train --data NAME``: the project's renders of a dataset's objects (no download needed).
+RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
+
+
+# ---- argparse value types: each raises ArgumentTypeError saying what is allowed ---------------
+
+def _number(text, convert, ok, allowed):
+    """``convert(text)`` if it parses and passes ``ok``; else an error saying ``allowed``."""
+    try:
+        value = convert(text)
+    except ValueError:
+        value = None
+    if value is None or not ok(value):
+        raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    """An integer >= 1 (counts: epochs, pairs, points, steps, batch sizes)."""
+    return _number(text, int, lambda v: v >= 1, "an integer >= 1")
+
+
+def non_negative_int(text):
+    """An integer >= 0 (seeds)."""
+    return _number(text, int, lambda v: v >= 0, "an integer >= 0")
+
+
+def positive_float(text):
+    """A finite number > 0 (rates, scales, minutes); rejects nan and inf."""
+    return _number(text, float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+
+
+def non_negative_float(text):
+    """A finite number >= 0 (per-component noise scales: 0 turns that component off)."""
+    return _number(text, float, lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
+
+
+def json_object(text):
+    """A JSON object (``dict``), e.g. ``'{"emb_dims": 64}'``."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object like '{{\"emb_dims\": 64}}', got {text!r} "
+            f"({e.msg} at character {e.pos})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object like '{{\"emb_dims\": 64}}', got a JSON "
+            f"{type(value).__name__}: {text!r}")
+    return value
+
+
+# ---- checks that need several flags or the file system, run before any heavy work -----------
+
+def _folder_problem(path):
+    """Why folder ``path`` can not be made or used (a part of it is a file); None if it can."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else f"{p} is a file, not a folder"
+    return None
+
+
+def _check_root(parser, flag, root):
+    """``root`` (the value of ``flag``) must be an existing folder."""
+    root = Path(root).expanduser()
+    if not root.is_dir():
+        state = "is a file" if root.exists() else "does not exist"
+        parser.error(f"argument {flag}: {root} {state}; expected a BOP dataset folder "
+                     "(download one with data_scripts/download_bop.py)")
+
+
+def _check_points(parser, args):
+    """``--n-source`` / ``--n-model`` may not exceed the points ``build_pairs`` stores per pair
+    (the defaults of its :class:`~minireg.data.pairs.PairConfig`)."""
+    from .data.pairs import PairConfig
+
+    stored = PairConfig()
+    for flag, key in (("--n-source", "n_source"), ("--n-model", "n_model")):
+        n, have = getattr(args, key), getattr(stored, key)
+        if n is not None and n > have:
+            parser.error(f"argument {flag}: at most {have} (the points stored per pair), got {n}")
+
+
+def _check_net_kwargs(parser, model, net_kwargs):
+    """Build the network once (milliseconds) so that a wrong argument fails before the data."""
+    from .nets import SURROGATES, build_surrogate
+
+    try:
+        build_surrogate(model, **net_kwargs)
+    except (TypeError, ValueError, RuntimeError) as e:
+        known = ", ".join(inspect.signature(SURROGATES[model]).parameters)
+        parser.error(f"argument --net-kwargs: not valid for --model {model} ({e}); "
+                     f"its arguments: {known}")
+
+
+def export_path(export):
+    """``--export`` as a path: a bare name goes into the shipped checkpoint folder."""
+    path = Path(export)
+    if path.suffix:
+        return path
+    from .inference import CHECKPOINT_DIR
+
+    return CHECKPOINT_DIR / f"{export}.pt"
+
+
+def _check_export(parser, export):
+    """``--export`` must name a ``.pt`` file whose folder can be made."""
+    path = export_path(export)
+    if path.suffix != ".pt":
+        parser.error(f"argument --export: a checkpoint name without suffix or a .pt path, "
+                     f"got {export!r}")
+    problem = f"{path} is a folder" if path.is_dir() else _folder_problem(path.parent)
+    if problem:
+        parser.error(f"argument --export: {problem}")
+
+
+def _check_train(parser, args):
+    """``train`` flags that need each other or the file system."""
+    if args.data in RENDERS:
+        if args.split not in (None, "train", "val", "test"):
+            parser.error(f"argument --split: the render {args.data} has 'train', 'val' and "
+                         f"'test', got {args.split!r}")
+    else:
+        _check_root(parser, "--data", args.data)
+    _check_points(parser, args)
+    if args.match_weight and args.model != "dcp":
+        parser.error("argument --match-weight: only DCP returns its soft correspondences")
+    if args.net_kwargs:
+        _check_net_kwargs(parser, args.model, args.net_kwargs)
+    problem = _folder_problem(Path(args.out))
+    if problem:
+        parser.error(f"argument --out: {problem}")
+    if args.export:
+        _check_export(parser, args.export)
+
+
+def _check_methods(parser, names, no_baselines):
+    """Every ``--methods`` name must be a Table 1 row this command can run."""
+    from .baselines import METHOD_NAMES
+    from .inference import SHIPPED
+
+    unknown = [n for n in names if n not in SHIPPED and n not in METHOD_NAMES]
+    if unknown:
+        valid = ", ".join(repr(n) for n in (*SHIPPED, *METHOD_NAMES))
+        parser.error(f"argument --methods: unknown {', '.join(map(repr, unknown))}; "
+                     f"choose from {valid}")
+    classical = [n for n in names if n in METHOD_NAMES]
+    if no_baselines and classical:
+        parser.error(f"argument --methods: classical baseline(s) {', '.join(map(repr, classical))} "
+                     "can not run with --no-baselines")
+
+
+def _check_models(parser, dataset):
+    """A render needs the dataset's object models (``MINIREG_BOP_MODELS`` or a download)."""
+    from .data.models import bop_models_dir
+
+    try:
+        bop_models_dir(dataset)
+    except FileNotFoundError as e:
+        parser.error(f"argument --root: without --root, --dataset {dataset} renders its test "
+                     f"split from the object models, and {e}")
+
+
+def _check_eval(parser, args):
+    """``eval`` flags that need each other or the file system."""
+    from .data.datasets import get_dataset
+
+    entry = get_dataset(args.dataset)
+    if args.dataset == "synth":
+        if args.root is not None:
+            parser.error("argument --root: only for --dataset tudl/lm/lmo (minireg-synth is "
+                         "generated into the data directory)")
+    elif args.root is None:
+        if entry.render is None:
+            parser.error(f"argument --root: --dataset {args.dataset} needs --root DIR (the BOP "
+                         f"dataset folder); download it with data_scripts/download_bop.py "
+                         f"--dataset {args.dataset}")
+        _check_models(parser, args.dataset)
+    else:
+        _check_root(parser, "--root", args.root)
+    if args.methods:
+        _check_methods(parser, args.methods, args.no_baselines)
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir():
+            parser.error(f"argument --out: {out} is a folder; give a .json file path")
+        if not out.parent.is_dir():
+            state = "is a file" if out.parent.exists() else "does not exist"
+            parser.error(f"argument --out: folder {out.parent} {state}")
+    if args.bop_results:
+        dest = Path(args.bop_results)
+        folder = dest.parent if dest.suffix == ".csv" else dest
+        if not folder.is_dir():
+            parser.error(f"argument --bop-results: folder {folder} does not exist")
+
+
+# ---- the parser -------------------------------------------------------------------------------
+
+def build_parser():
+    """The ``minireg`` parser; ``args.command`` names the command, ``args.check`` (train, eval)
+    validates the flags that need each other or the file system."""
+    description = "The ``minireg`` command line: ``train``, ``eval`` and ``synth``."
+    p = argparse.ArgumentParser(prog="minireg", description=description)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a surrogate (Alg. 1); see minireg.train")
+    t.add_argument("--model", choices=["dcp", "rpmnet"], default="dcp")
+    t.add_argument("--mode", choices=["plain", "diffaug", "diffusion"], default="diffusion")
+    t.add_argument("--data", default="synth",
+                   help="'synth' (minireg-synth), 'tudl-synth' / 'lmo-synth' (renders of the "
+                        "benchmarks' objects) or a real BOP dataset folder (with --dataset)")
+    t.add_argument("--dataset", choices=["tudl", "lm", "lmo"], default="tudl",
+                   help="which BOP dataset --data points at (chooses the training split)")
+    t.add_argument("--split", default=None, help="override the training split folder")
+    t.add_argument("--epochs", type=positive_int, default=20)
+    t.add_argument("--batch-size", type=positive_int, default=32)
+    t.add_argument("--lr", type=positive_float, default=1e-3)
+    t.add_argument("--seed", type=non_negative_int, default=0)
+    t.add_argument("--schedule", choices=["cosine", "linear"], default="cosine")
+    t.add_argument("--T", type=positive_int, default=200)
+    t.add_argument("--gamma", type=positive_float, default=0.1)
+    t.add_argument("--gamma-trans", type=non_negative_float, default=None)
+    t.add_argument("--gamma-rot", type=non_negative_float, default=None)
+    t.add_argument("--inference-steps", type=positive_int, default=5)
+    t.add_argument("--net-kwargs", type=json_object, default=None,
+                   help="JSON object of network constructor arguments")
+    t.add_argument("--max-minutes", type=positive_float, default=None,
+                   help="wall-time budget (default: no limit)")
+    t.add_argument("--limit", type=positive_int, default=None, help="use only the first N pairs")
+    t.add_argument("--n-source", type=positive_int, default=None,
+                   help="source points per training pair (a fresh random subset each epoch)")
+    t.add_argument("--n-model", type=positive_int, default=None,
+                   help="model points per training pair")
+    t.add_argument("--no-augment", action="store_true")
+    t.add_argument("--share-models", action="store_true",
+                   help="encode each object's model cloud once per batch (same gradients, faster)")
+    t.add_argument("--checkpoint-minutes", type=positive_float, default=None,
+                   help="also save last.pt every this many minutes inside an epoch (--resume)")
+    t.add_argument("--match-weight", type=non_negative_float, default=0.0,
+                   help="weight of the auxiliary correspondence loss beside Eq. 13 (DCP)")
+    t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
+    t.add_argument("--resume", action="store_true")
+    t.add_argument("--export", default=None,
+                   help="checkpoint name (into minireg/checkpoints) or path to write at the end")
+    t.set_defaults(check=functools.partial(_check_train, t))
+
+    e = sub.add_parser("eval", help="evaluate shipped checkpoints and baselines (Table 1 layout)")
+    e.add_argument("--dataset", choices=["synth", "tudl", "lm", "lmo"], default="synth")
+    e.add_argument("--root", default=None, help="BOP dataset folder for tudl/lm/lmo")
+    e.add_argument("--methods", nargs="+", default=None, help="row names to run (default: all)")
+    e.add_argument("--no-baselines", action="store_true")
+    e.add_argument("--limit", type=positive_int, default=None,
+                   help="use only the first N pairs")
+    e.add_argument("--batch-size", type=positive_int, default=1,
+                   help="pairs per call for the learned methods (time per pair = throughput)")
+    e.add_argument("--per-object", action="store_true")
+    e.add_argument("--out", default=None, help="save per-instance results as JSON")
+    e.add_argument("--bop-results", default=None, metavar="FILE.csv|DIR",
+                   help="write the BOP toolkit's results CSV (eval_bop19_pose.py scores it): "
+                        "FILE.csv for one method, else one METHOD_DATASET-test.csv per method "
+                        "in DIR")
+    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--update-cards", action="store_true",
+                   help="write the shipped checkpoints' test metrics into their cards")
+    e.set_defaults(check=functools.partial(_check_eval, e))
+
+    s = sub.add_parser("synth", help="generate the minireg-synth benchmark into the data directory")
+    s.add_argument("--split", nargs="+", default=["test"], choices=["train", "test"])
+    return p
