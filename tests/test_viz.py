@@ -12,12 +12,8 @@ import pytest
 import torch
 
 from minireg import viz
-from minireg.lie import random_se3, so3_log
+from minireg.lie import so3_log
 from minireg.schedules import cosine_schedule, linear_schedule
-
-
-def _poses(n=20, seed=0):
-    return random_se3(n, trans_scale=0.05, generator=torch.Generator().manual_seed(seed))
 
 
 def _meshcat_children():
@@ -36,19 +32,19 @@ def _meshcat_children():
     return found
 
 
-def test_pose_coordinates_are_rotvecs_and_translations():
-    H = _poses()
+def test_pose_coordinates_are_rotvecs_and_translations(random_poses):
+    H = random_poses()
     rot, trans = viz.pose_coordinates(H)
     assert rot.shape == trans.shape == (20, 3)
     np.testing.assert_allclose(rot, so3_log(H[:, :3, :3].double()).numpy(), atol=1e-6)
     np.testing.assert_allclose(trans, H[:, :3, 3].numpy(), atol=1e-7)
 
 
-def test_pose_and_frame_plots_build_headless():
+def test_pose_and_frame_plots_build_headless(random_poses):
     viz.setup()
-    H = _poses()
+    H = random_poses()
     axes = viz.plot_pose_cloud(H, label="a", title="clouds")
-    viz.plot_pose_cloud(_poses(seed=1), axes=axes, color="k", limits=(3.2, 0.2))
+    viz.plot_pose_cloud(random_poses(seed=1), axes=axes, color="k", limits=(3.2, 0.2))
     assert len(axes) == 2 and len(axes[0].collections) == 2
     assert axes[0].get_xlim() == pytest.approx((-3.2, 3.2))
     ax = viz.plot_frames(H[:5].numpy(), scale=0.02, labels=list("abcde"))
@@ -56,12 +52,12 @@ def test_pose_and_frame_plots_build_headless():
     plt.close("all")
 
 
-def test_alignment_plots_build_headless():
+def test_alignment_plots_build_headless(random_poses):
     g = torch.Generator().manual_seed(2)
     src, mdl = 0.05 * torch.randn(100, 3, generator=g), 0.05 * torch.randn(200, 3, generator=g)
-    ax = viz.plot_alignment(src, mdl, _poses(1)[0], title="pair")
+    ax = viz.plot_alignment(src, mdl, random_poses(1)[0], title="pair")
     assert len(ax.collections) == 2
-    fig = viz.plot_alignment_steps(src, mdl, _poses(4), titles=list("abcd"))
+    fig = viz.plot_alignment_steps(src, mdl, random_poses(4), titles=list("abcd"))
     assert len(fig.axes) == 4
     with pytest.raises(ValueError, match="'source'"):
         viz.plot_alignment(torch.zeros(5, 2), mdl)
@@ -112,3 +108,115 @@ def test_show_html_wraps_the_page_in_an_iframe(monkeypatch):
     frame = shown[0].data
     assert frame.startswith("<div><iframe srcdoc=") and "height: 200px" in frame
     assert "&quot;a&amp;b&quot;" in frame
+
+
+def _page_commands(page):
+    """The meshcat commands a static page replays when it loads (base64 msgpack blobs)."""
+    import base64
+    import re
+
+    import umsgpack
+
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", page)
+    return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+
+
+def _camera_world(target, offset):
+    """World position of meshcat's camera: ``/Cameras/default`` moved by the rotated offset."""
+    rot_x_90 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # the 'rotated' node, y-up -> z-up
+    return target + rot_x_90 @ offset
+
+
+def test_camera_placement_fits_the_points_in_the_field_of_view():
+    pts = np.random.default_rng(4).uniform([-0.05, 0.10, 0.30], [0.10, 0.20, 0.35], size=(400, 3))
+    target, offset = viz.camera_placement(pts)
+    np.testing.assert_allclose(target, (pts.min(0) + pts.max(0)) / 2)
+    cam = _camera_world(target, offset)
+    rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
+    axis = (target - cam) / np.linalg.norm(target - cam)
+    angles = np.arccos(np.clip(rays @ axis, -1, 1))
+    cone = np.arctan(np.tan(np.radians(viz.MESHCAT_FOV_DEG) / 2) / 1.15)
+    assert angles.max() == pytest.approx(cone)   # every point in view, the widest on the edge
+    assert np.linalg.norm(pts - cam, axis=1).min() > 0.02  # beyond the near plane
+    cam = _camera_world(*viz.camera_placement(pts, margin=2.0))  # further: the object spans half
+    rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
+    widest = np.arccos(np.clip(rays @ ((target - cam) / np.linalg.norm(target - cam)), -1, 1)).max()
+    assert widest == pytest.approx(np.arctan(np.tan(np.radians(viz.MESHCAT_FOV_DEG) / 2) / 2))
+
+
+def test_camera_placement_looks_from_elev_and_azim():
+    pts = np.array([[-0.1, 0, 0], [0.1, 0, 0]])
+    for elev, azim, world_dir in [(0, 90, [0, 1, 0]), (90, 0, [0, 0, 1]), (0, -90, [0, -1, 0])]:
+        target, offset = viz.camera_placement(pts, elev=elev, azim=azim)
+        cam = _camera_world(target, offset)
+        np.testing.assert_allclose(cam / np.linalg.norm(cam), world_dir, atol=1e-12)
+    _, offset = viz.camera_placement(pts, elev=0, azim=0)  # looking along the segment
+    np.testing.assert_allclose(offset, [0.1 + 0.02, 0, 0])  # min_distance beyond its near end
+    target, offset = viz.camera_placement(np.array([[0.0, 0.0, 1.0]]), min_distance=0.05)
+    np.testing.assert_allclose(target, [0, 0, 1])
+    assert np.linalg.norm(offset) == pytest.approx(0.05)
+
+
+def test_camera_placement_rejects_bad_points():
+    with pytest.raises(ValueError, match="'points' must have shape"):
+        viz.camera_placement(np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="got 0 points"):
+        viz.camera_placement(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="1 are not finite"):
+        viz.camera_placement(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
+    with pytest.raises(ValueError, match="'margin'"):
+        viz.camera_placement(np.zeros((2, 3)), margin=0)
+
+
+def test_meshcat_html_opens_framed_on_the_clouds():
+    g = torch.Generator().manual_seed(5)
+    clouds = {"model": 0.05 * torch.randn(60, 3, generator=g) + torch.tensor([0.3, 0.0, 0.1]),
+              "source": 0.04 * torch.randn(40, 3, generator=g), "empty": np.zeros((0, 3))}
+    page = viz.meshcat_html(clouds)
+    target, offset = viz.camera_placement(np.concatenate([np.asarray(c) for c in clouds.values()]))
+    commands = _page_commands(page)
+    moves = [c for c in commands
+             if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
+    props = [c for c in commands if c["type"] == "set_property"
+             and c["path"] == "/Cameras/default/rotated/<object>" and c["property"] == "position"]
+    assert len(moves) == 1 and len(props) == 1
+    matrix = np.array(moves[0]["matrix"]).reshape(4, 4).T   # sent column-major
+    np.testing.assert_allclose(matrix[:3, :3], np.eye(3))
+    np.testing.assert_allclose(matrix[:3, 3], target, atol=1e-6)
+    np.testing.assert_allclose(props[0]["value"], offset, atol=1e-6)
+    assert sorted(c["path"] for c in commands if c["type"] == "set_object") == [
+        "/meshcat/empty", "/meshcat/model", "/meshcat/source"]
+    assert _meshcat_children() == []
+
+
+def test_meshcat_html_rejects_bad_clouds_before_starting_a_server():
+    good = np.zeros((4, 3))
+    with pytest.raises(ValueError, match="cloud 'bad' has points that are not finite"):
+        viz.meshcat_html({"good": good, "bad": np.array([[0.0, np.inf, 0.0]])})
+    with pytest.raises(ValueError, match=r"every cloud is empty \(\['a', 'b'\]\)"):
+        viz.meshcat_html({"a": np.zeros((0, 3)), "b": torch.zeros(0, 3)})
+    with pytest.raises(ValueError, match="a cloud that does not exist: 'sourse'"):
+        viz.meshcat_html({"model": good, "source": good}, colors={"sourse": (0.0, 0.0, 1.0)})
+    with pytest.raises(ValueError, match="colour of cloud 'source' must be 3 numbers in"):
+        viz.meshcat_html({"model": good, "source": good}, colors={"source": (0.0, 0.0)})
+    with pytest.raises(ValueError, match="colour of cloud 'source' must be 3 numbers in"):
+        viz.meshcat_html({"model": good, "source": good}, colors={"source": (0, 0, 255)})
+    assert _meshcat_children() == []
+
+
+def test_meshcat_default_colours_skip_the_model_and_the_colours_given(monkeypatch):
+    import meshcat.geometry as mg
+
+    drawn, real = [], mg.PointCloud
+    monkeypatch.setattr(mg, "PointCloud",
+                        lambda **kw: drawn.append(kw["color"][:, 0]) or real(**kw))
+    pts, blue = np.zeros((3, 3)), (0.15, 0.45, 0.85)
+    viz.meshcat_html({"model": pts, "aligned": pts, "as_stored": pts}, colors={"as_stored": blue})
+    np.testing.assert_allclose(drawn, [viz.MODEL_COLOR, viz.SOURCE_COLOR, blue], atol=1e-6)
+    drawn.clear()  # the notebook 04 scene: its result cloud was green, not the red it promised
+    viz.meshcat_html({"model": pts, "start": pts, "registered": pts}, colors={"start": blue})
+    np.testing.assert_allclose(drawn, [viz.MODEL_COLOR, blue, viz.SOURCE_COLOR], atol=1e-6)
+    drawn.clear()
+    viz.meshcat_html({"a": pts, "b": pts, "c": pts}, colors={"a": viz.SOURCE_COLOR})
+    np.testing.assert_allclose(drawn, [viz.SOURCE_COLOR, *viz.MESHCAT_PALETTE[1:3]], atol=1e-6)
+    assert _meshcat_children() == []
