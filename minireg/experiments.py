@@ -149,7 +149,9 @@ def checkpoint_card(name, net, config, log, data, points, machine, command):
         "name": name, "model": config.model, "mode": config.mode,
         "parameters": sum(p.numel() for p in net.parameters()),
         "net_config": net.config(), "train_config": log["config"], "data": data,
-        "points": points, "epochs_completed": len(log["epochs"]),
+        "points": points,  # an epoch cut by --max-minutes (or split by a resume) is not complete
+        "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
+        "pairs_seen": sum(e["pairs"] for e in log["epochs"]),
         "final_loss": log["epochs"][-1]["loss"], "wall_minutes": round(log["wall_s"] / 60, 2),
         "machine": machine, "command": command,
     }

@@ -80,12 +80,16 @@ def test_update_cards_writes_the_metrics_of_the_rows_that_ran(tmp_path, monkeypa
 def test_exported_checkpoint_loads_with_its_card(tmp_path):
     net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
     config = TrainConfig(model="dcp", mode="diffusion", diffusion=DiffusionConfig(gamma_trans=0.02))
-    log = {"config": {"epochs": 1}, "epochs": [{"loss": 0.5}], "wall_s": 90.0, "threads": 1,
-           "torch": torch.__version__}
+    log = {"config": {"epochs": 3}, "wall_s": 90.0, "threads": 1, "torch": torch.__version__,
+           "epochs": [{"loss": 0.7, "pairs": 8, "complete": True},   # a resume inside epoch 2:
+                      {"loss": 0.6, "pairs": 3, "complete": False},  # its first part, cut
+                      {"loss": 0.5, "pairs": 5, "complete": True},   # and the rest
+                      {"loss": 0.5, "pairs": 2, "complete": False}]}  # cut by --max-minutes
     data, points = {"dataset": "synth", "split": "train", "pairs": 4}, {"n_source": 8, "n_model": None}
     card = experiments.export_checkpoint(tmp_path / "mine.pt", net, config, log, data, points,
                                          "minireg train --export mine")
     assert (card["name"], card["wall_minutes"], card["final_loss"]) == ("mine", 1.5, 0.5)
+    assert (card["epochs_completed"], card["pairs_seen"]) == (2, 18)
     loaded, diffusion, stored = inference.load_checkpoint(tmp_path / "mine.pt")
     assert stored == card and diffusion == config.diffusion
     assert loaded.config() == net.config()

@@ -6,7 +6,7 @@ folder holds its real training images, and which shipped checkpoints belong to i
 under ``minireg/checkpoints/``). A new dataset is one :class:`DatasetEntry` in :data:`DATASETS`.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .pairs import build_pairs
 
@@ -23,6 +23,8 @@ class DatasetEntry:
             (``None``: a real download is required), or ``"minireg-synth"``.
         checkpoints: folder of its shipped checkpoints under ``minireg/checkpoints`` (``""``: the
             top level, minireg-synth's).
+        objects: ``{obj_id: name}`` of the benchmark's objects, for tables and titles (empty
+            where the data names them itself, as minireg-synth's stamp does).
     """
 
     name: str
@@ -30,6 +32,7 @@ class DatasetEntry:
     real_train_split: str | None
     render: str | None
     checkpoints: str
+    objects: dict = field(default_factory=dict, compare=False)
 
     def pairs(self, split="test", root=None, **build_pairs_kwargs):
         """A ``PairSet`` of ``split`` (``train``, ``val``, ``test``): from the BOP folder ``root``
@@ -58,11 +61,16 @@ class DatasetEntry:
         return f"{self.label} (render)"
 
 
+TUDL_OBJECTS = {1: "dragon", 2: "frog", 3: "watering can"}
+LM_OBJECTS = {1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup",
+              8: "driller", 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron",
+              14: "lamp", 15: "phone"}
+
 DATASETS = {
     "synth": DatasetEntry("synth", "minireg-synth", None, "minireg-synth", ""),
-    "tudl": DatasetEntry("tudl", "TUD-L", "train_real", "tudl", "tudl"),
-    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", None, "lmo"),
-    "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo"),
+    "tudl": DatasetEntry("tudl", "TUD-L", "train_real", "tudl", "tudl", objects=TUDL_OBJECTS),
+    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", None, "lmo", objects=LM_OBJECTS),
+    "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo", objects=LM_OBJECTS),
 }
 
 
@@ -71,3 +79,28 @@ def get_dataset(name):
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; choose from {sorted(DATASETS)}")
     return DATASETS[name]
+
+
+def first_per_object(samples, n):
+    """A stratified subset: the first ``n`` samples of each object, in their original order.
+
+    A BOP test split lists its targets scene by scene, and a TUD-L scene shows one object, so its
+    first N pairs are often all one object; this keeps every object. ``n=None`` keeps everything.
+
+    Args:
+        samples: a sequence of pair dicts, each with an ``"obj_id"``.
+        n: samples kept per object (a positive int) or ``None``.
+    Returns:
+        the kept samples (a list), in the order they had in ``samples``.
+    """
+    if n is None:
+        return list(samples)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n (samples per object) must be a positive int or None, got {n!r}")
+    kept, seen = [], {}
+    for sample in samples:
+        obj = int(sample["obj_id"])
+        if seen.get(obj, 0) < n:
+            kept.append(sample)
+            seen[obj] = seen.get(obj, 0) + 1
+    return kept

@@ -1,0 +1,31 @@
+"""The dataset registry: entries, object names and the stratified subset."""
+
+import pytest
+
+from minireg.data.datasets import DATASETS, first_per_object, get_dataset
+
+
+def _samples(ids):
+    return [{"obj_id": o, "i": i} for i, o in enumerate(ids)]
+
+
+def test_first_per_object_keeps_every_object_in_order():
+    samples = _samples([1, 1, 1, 1, 2, 2, 3, 1, 3, 3, 3])
+    kept = first_per_object(samples, 2)
+    assert [s["i"] for s in kept] == [0, 1, 4, 5, 6, 8]
+    assert first_per_object(samples, None) == samples
+    assert first_per_object(samples, 100) == samples
+
+
+@pytest.mark.parametrize("n", [0, -1, 2.5, True, "3"])
+def test_first_per_object_rejects_a_bad_count(n):
+    with pytest.raises(ValueError, match="samples per object"):
+        first_per_object(_samples([1, 2]), n)
+
+
+def test_entries_name_their_objects():
+    assert get_dataset("tudl").objects == {1: "dragon", 2: "frog", 3: "watering can"}
+    assert get_dataset("lmo").objects[12] == "holepuncher"
+    assert get_dataset("lmo").objects == get_dataset("lm").objects  # LM-O uses LM's objects
+    assert get_dataset("synth").objects == {}  # minireg-synth's stamp names its objects
+    assert all(entry.name == key for key, entry in DATASETS.items())
