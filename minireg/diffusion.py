@@ -136,41 +136,41 @@ def _coefficient(schedule, name, t, like):
     return schedule.extract(name, t, like, event_dims=1)
 
 
-def posterior_twist(H0, Ht, t, schedule):
+def posterior_twist(H0, H_t, t, schedule):
     """``lambda_0 Log H_0 + lambda_1 Log H_t``, the twist of Eq. 8's mean (no noise term).
 
     Args:
-        H0, Ht: ``(B, 4, 4)`` poses.
+        H0, H_t: ``(B, 4, 4)`` poses.
         t: an int or ``(B,)`` integer times.
     Returns:
         ``(B, 6)`` twists ``(rho, phi)``.
     """
-    lambda0 = _coefficient(schedule, "posterior_mean_coef1", t, Ht)
-    lambda1 = _coefficient(schedule, "posterior_mean_coef2", t, Ht)
-    log_H0, log_Ht = se3_log(torch.stack(torch.broadcast_tensors(H0, Ht)))  # one call for both
-    return log_H0 * lambda0 + log_Ht * lambda1  # Eq. 8 without the noise term
+    lambda0 = _coefficient(schedule, "posterior_mean_coef1", t, H_t)
+    lambda1 = _coefficient(schedule, "posterior_mean_coef2", t, H_t)
+    log_H0, log_H_t = se3_log(torch.stack(torch.broadcast_tensors(H0, H_t)))  # one call for both
+    return log_H0 * lambda0 + log_H_t * lambda1  # Eq. 8 without the noise term
 
 
-def posterior_mean(H0, Ht, t, schedule):
+def posterior_mean(H0, H_t, t, schedule):
     """Mean of ``q(H_{t-1} | H_t, H_0)`` (Eq. 8): ``Exp(lambda_0 Log H_0 + lambda_1 Log H_t)``."""
-    t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    return se3_exp(posterior_twist(H0, Ht, t, schedule))
+    t = torch.as_tensor(t).long().expand(H_t.shape[:-2])
+    return se3_exp(posterior_twist(H0, H_t, t, schedule))
 
 
-def posterior_sample(H0, Ht, t, schedule, gamma=0.1, generator=None):
+def posterior_sample(H0, H_t, t, schedule, gamma=0.1, generator=None):
     """A draw from ``q(H_{t-1} | H_t, H_0)`` (Eq. 8).
 
     The noise ``sqrt(beta_tilde_t) eps`` is scaled by ``gamma`` like the forward noise (the
     diffusion then lives in se(3) divided by ``gamma``); ``gamma=1`` gives Eq. 8 literally.
     ``gamma`` is a float, a :class:`DiffusionConfig` or a 6-vector, as in :func:`q_sample`.
     """
-    t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    var = schedule.extract("posterior_variance", t, Ht, event_dims=1)
-    eps = _noise(Ht, _noise_scale(gamma), generator)
-    return se3_exp(posterior_twist(H0, Ht, t, schedule) + var.sqrt() * eps)
+    t = torch.as_tensor(t).long().expand(H_t.shape[:-2])
+    var = schedule.extract("posterior_variance", t, H_t, event_dims=1)
+    eps = _noise(H_t, _noise_scale(gamma), generator)
+    return se3_exp(posterior_twist(H0, H_t, t, schedule) + var.sqrt() * eps)
 
 
-def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=None, gamma=0.1):
+def reverse_step(surrogate_pred, H_t, t, schedule, deterministic=True, generator=None, gamma=0.1):
     """One reverse step ``H_t -> H_{t-1}`` from the surrogate's ``H_{t->0}`` (Alg. 2).
 
     ``H_0`` is estimated as ``f_theta(X_t, M) H_t`` (Eq. 11); the mean is Eq. 12. With
@@ -180,22 +180,22 @@ def reverse_step(surrogate_pred, Ht, t, schedule, deterministic=True, generator=
 
     Args:
         surrogate_pred: ``(B, 4, 4)`` predicted ``H_{t->0}``.
-        Ht: ``(B, 4, 4)`` current poses.
-        t: the time of ``Ht``: an int (as :func:`register` passes it), or a ``(B,)`` tensor.
+        H_t: ``(B, 4, 4)`` current poses.
+        t: the time of ``H_t``: an int (as :func:`register` passes it), or a ``(B,)`` tensor.
         gamma: a float, a :class:`DiffusionConfig` or a 6-vector (see :func:`q_sample`).
     """
     if isinstance(t, int):
         last = t == 1
     else:
-        t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
+        t = torch.as_tensor(t).long().expand(H_t.shape[:-2])
         last = bool(t.numel() and (t == 1).all())
-    H0_hat = surrogate_pred @ Ht  # Eq. 11
+    H0_hat = surrogate_pred @ H_t  # Eq. 11
     if last:
         return H0_hat
-    twist = posterior_twist(H0_hat, Ht, t, schedule)  # Eq. 12
+    twist = posterior_twist(H0_hat, H_t, t, schedule)  # Eq. 12
     if not deterministic:
-        std = _coefficient(schedule, "posterior_variance", t, Ht) ** 0.5
-        eps = _noise(Ht, _noise_scale(gamma), generator)
+        std = _coefficient(schedule, "posterior_variance", t, H_t) ** 0.5
+        eps = _noise(H_t, _noise_scale(gamma), generator)
         twist = twist + eps * std  # Eq. 9
     return se3_exp(twist)
 

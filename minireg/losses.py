@@ -20,7 +20,7 @@ def surrogate_l1_loss(H_pred, H_true, points):
     return diff.abs().sum(-1).mean()
 
 
-def denoising_matching_loss(H_pred, H0, Ht, t, schedule):
+def denoising_matching_loss(H_pred, H0, H_t, t, schedule):
     """The denoising matching term in the Lie algebra (Eq. 10), with ``mu_theta`` from Eq. 12.
 
     ``|| (lambda_0 Log H_0 + lambda_1 Log H_t) - (lambda_0 Log(f_theta H_t) + lambda_1 Log H_t) ||_1``,
@@ -29,12 +29,12 @@ def denoising_matching_loss(H_pred, H0, Ht, t, schedule):
 
     Args:
         H_pred: ``(B, 4, 4)`` the surrogate's ``H_{t->0}``.
-        H0, Ht: ``(B, 4, 4)``.
+        H0, H_t: ``(B, 4, 4)``.
         t: ``(B,)`` or int times.
     """
-    t = torch.as_tensor(t).long().expand(Ht.shape[:-2])
-    target = posterior_twist(H0, Ht, t, schedule)  # Eq. 8's mean
-    mean = posterior_twist(H_pred @ Ht, Ht, t, schedule)  # Log(mu_theta), Eq. 12
+    t = torch.as_tensor(t).long().expand(H_t.shape[:-2])
+    target = posterior_twist(H0, H_t, t, schedule)  # Eq. 8's mean
+    mean = posterior_twist(H_pred @ H_t, H_t, t, schedule)  # Log(mu_theta), Eq. 12
     return (target - mean).abs().sum(-1).mean()
 
 

@@ -89,21 +89,22 @@ def distinct_models(batch):
     return batch["model"][first], index
 
 
-def _predict(net, model, batch, X_t, share, **kwargs):
+def _predict(net, wrapped, batch, X_t, share, **kwargs):
     """The surrogate's ``H_{t->0}`` for the batch and the ``(B, M, 3)`` model clouds it saw; with
-    ``share``, one model encoding per object (each pair then sees its object's shared draw)."""
+    ``share``, one model encoding per object (each pair then sees its object's shared draw).
+    ``wrapped`` is ``net`` itself, or its DistributedDataParallel wrapper under DDP."""
     if not share:
-        return model(X_t, batch["model"], **kwargs), batch["model"]
+        return wrapped(X_t, batch["model"], **kwargs), batch["model"]
     models, index = distinct_models(batch)
     seen = models[index]
     return net(X_t, seen, model_features=net.encode_model(models).select(index), **kwargs), seen
 
 
-def _loss(net, model, batch, X_t, target, config, share):
+def _loss(net, wrapped, batch, X_t, target, config, share):
     """Eq. 13, plus ``match_weight`` times the correspondence loss if asked for."""
     if not config.match_weight:
-        return surrogate_l1_loss(_predict(net, model, batch, X_t, share)[0], target, X_t)
-    (H, log_matches), seen = _predict(net, model, batch, X_t, share, return_matches=True)
+        return surrogate_l1_loss(_predict(net, wrapped, batch, X_t, share)[0], target, X_t)
+    (H, log_matches), seen = _predict(net, wrapped, batch, X_t, share, return_matches=True)
     return surrogate_l1_loss(H, target, X_t) + config.match_weight * correspondence_loss(
         log_matches, target, X_t, seen, config.match_radius)
 
@@ -114,8 +115,8 @@ def training_inputs(batch, config, schedule, generator=None):
     if config.mode == "plain":
         return source, H0
     t = torch.randint(1, schedule.T + 1, (H0.shape[0],), generator=generator)
-    Ht = q_sample(H0, t, schedule, config.diffusion, generator)
-    return transform_points(Ht, source), H0 @ se3_inverse(Ht)
+    H_t = q_sample(H0, t, schedule, config.diffusion, generator)
+    return transform_points(H_t, source), H0 @ se3_inverse(H_t)
 
 
 def _dist_info():
@@ -157,7 +158,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         noise_state = state.get("noise_rng")
-    model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
+    wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None
     order = torch.Generator().manual_seed(config.seed)
@@ -185,7 +186,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
                 continue
             batch = {k: v.to(device) for k, v in batch.items()}
             X_t, target = training_inputs(batch, config, schedule, gen)
-            loss = _loss(net, model, batch, X_t, target, config, share)  # Eq. 13
+            loss = _loss(net, wrapped, batch, X_t, target, config, share)  # Eq. 13
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
