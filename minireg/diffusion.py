@@ -40,7 +40,8 @@ class DiffusionConfig:
 
     def inference_schedule(self, steps=None) -> NoiseSchedule:
         """A fresh ``steps``-step schedule of the same kind (default ``inference_steps``), as the
-        paper builds at test time; the one way minireg makes an inference schedule."""
+        reference code builds at test time (the paper does not say); the one way minireg makes an
+        inference schedule."""
         return make_schedule(self.schedule, self.inference_steps if steps is None else steps)
 
     def noise_scale(self):
@@ -212,8 +213,8 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
             ``reverse_kwargs(steps)``; any other callable is simply called.
         source: ``(B, N, 3)`` centred source clouds (metres).
         model: ``(B, M, 3)`` model clouds (metres).
-        schedule: the *inference* schedule (the paper builds a fresh 5-step cosine schedule,
-            :meth:`DiffusionConfig.inference_schedule`).
+        schedule: the *inference* schedule (the reference code builds a fresh 5-step cosine
+            schedule, :meth:`DiffusionConfig.inference_schedule`).
         steps: if given and smaller than ``schedule.T``, runs on ``schedule.respace(steps)``.
         return_trajectory: also return ``(steps + 1, B, 4, 4)``, ``H_T`` (identity) first.
         options: a :class:`ReverseOptions` (deterministic or sampled, its generator and noise

@@ -34,10 +34,12 @@ MESHCAT_PALETTE = (SOURCE_COLOR, (0.15, 0.45, 0.85), (0.2, 0.65, 0.3), (0.9, 0.6
 MESHCAT_FOV_DEG = 75.0   # vertical field of view of meshcat's default PerspectiveCamera (near 1 cm)
 
 
-def setup(dpi=80, fontsize=8):
-    """Small, light figures for notebooks: sets matplotlib's ``rcParams`` (call after ``%matplotlib``)."""
+def setup(dpi=100, fontsize=8):
+    """Small, legible figures for notebooks: sets matplotlib's ``rcParams`` (call after
+    ``%matplotlib``). No text below 8 pt, whatever ``fontsize`` asks for."""
+    fontsize = max(fontsize, 8)
     plt.rcParams.update({"figure.dpi": dpi, "savefig.dpi": dpi, "font.size": fontsize,
-                         "axes.titlesize": fontsize + 1, "legend.fontsize": fontsize - 1,
+                         "axes.titlesize": fontsize + 1, "legend.fontsize": fontsize,
                          "figure.autolayout": True})
 
 
