@@ -139,8 +139,10 @@ def _check_train(parser, args):
     else:
         _check_root(parser, "--data", args.data)
     _check_points(parser, args)
-    if args.match_weight and args.model != "dcp":
-        parser.error("argument --match-weight: only DCP returns its soft correspondences")
+    from .nets import surrogate_class
+
+    if args.match_weight and not surrogate_class(args.model).returns_matches:
+        parser.error(f"argument --match-weight: {args.model} returns no soft correspondences")
     if args.net_kwargs:
         _check_net_kwargs(parser, args.model, args.net_kwargs)
     problem = _folder_problem(Path(args.out))

@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 from .diffusion import DiffusionConfig, q_sample
 from .lie import se3_inverse, transform_points
 from .losses import correspondence_loss, surrogate_l1_loss
-from .nets import build_surrogate
+from .nets import build_surrogate, surrogate_class
 
 MODES = ("plain", "diffaug", "diffusion")
 
@@ -63,9 +63,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.match_weight and self.model != "dcp":
-            raise ValueError(f"match_weight needs soft correspondences, which only DCP returns "
-                             f"(model={self.model!r})")
+        if self.match_weight and not surrogate_class(self.model).returns_matches:
+            raise ValueError(f"match_weight needs soft correspondences, which {self.model!r} "
+                             f"does not return (its returns_matches is False)")
         if isinstance(self.diffusion, dict):
             object.__setattr__(self, "diffusion", DiffusionConfig(**self.diffusion))
 

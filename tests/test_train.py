@@ -13,7 +13,7 @@ from minireg.experiments import card_points, shipped_methods
 from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
 from minireg.lie import random_se3, transform_points
 from minireg.losses import surrogate_l1_loss
-from minireg.nets import build_surrogate
+from minireg.nets import RPMNet, build_surrogate
 from minireg.schedules import cosine_schedule
 from minireg.train import (
     TrainConfig,
@@ -235,8 +235,28 @@ def test_the_correspondence_loss_matches_against_the_model_points_the_net_saw():
     _, seen = _predict(net, net, batch, batch["source"], True, return_matches=True)
     models, index = distinct_models(batch)
     assert torch.equal(seen, models[index]) and not torch.equal(seen, batch["model"])
-    with pytest.raises(ValueError, match="only DCP returns"):
+
+
+def test_match_weight_needs_a_surrogate_that_returns_matches(monkeypatch):
+    TrainConfig(model="rpmnet", match_weight=0.1)  # RPMNet returns its affinities too
+    monkeypatch.setattr(RPMNet, "returns_matches", False)
+    with pytest.raises(ValueError, match="'rpmnet' does not return"):
         TrainConfig(model="rpmnet", match_weight=0.1)
+
+
+def test_rpmnet_returns_normalised_log_matches_and_trains_with_them():
+    torch.manual_seed(0)
+    net = build_surrogate("rpmnet", k=8, feat_dim=8, annealing_channels=[8, 16], features="ppf")
+    batch = collate(_object_samples(4))
+    H = net(batch["source"], batch["model"])
+    H2, log_matches = net(batch["source"], batch["model"], return_matches=True)
+    torch.testing.assert_close(H2, H)  # asking for the matches changes nothing else
+    assert log_matches.shape == (4, 64, 64)
+    torch.testing.assert_close(log_matches.logsumexp(-1), torch.zeros(4, 64))
+    cfg = TrainConfig(model="rpmnet", epochs=1, batch_size=2, match_weight=0.5,
+                      net_kwargs={"k": 8, "feat_dim": 8, "annealing_channels": [8, 16]})
+    _, log = train(cfg, _object_samples(4), progress=False, device="cpu")
+    assert math.isfinite(log["epochs"][0]["loss"])
 
 
 def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):

@@ -19,16 +19,21 @@ def _surrogate_class(key):
     return getattr(importlib.import_module(module), cls)
 
 
+def surrogate_class(name: str):
+    """The class of the surrogate called ``name`` (case-insensitive), imported on first use."""
+    key = str(name).lower()
+    if key not in _SURROGATES:
+        raise ValueError(f"unknown surrogate 'name'={name!r}; choose from {sorted(_SURROGATES)}")
+    return _surrogate_class(key)
+
+
 def build_surrogate(name: str, **kwargs):
     """Build a surrogate by name (``"dcp"`` or ``"rpmnet"``, case-insensitive) from plain kwargs.
 
     ``build_surrogate(name, **net.config())`` rebuilds a network's architecture, e.g. from a
     checkpoint.
     """
-    key = str(name).lower()
-    if key not in _SURROGATES:
-        raise ValueError(f"unknown surrogate 'name'={name!r}; choose from {sorted(_SURROGATES)}")
-    return _surrogate_class(key)(**kwargs)
+    return surrogate_class(name)(**kwargs)
 
 
 def __getattr__(name):
@@ -40,4 +45,4 @@ def __getattr__(name):
     raise AttributeError(f"module 'minireg.nets' has no attribute {name!r}")
 
 
-__all__ = ["DCP", "SURROGATES", "RPMNet", "build_surrogate"]
+__all__ = ["DCP", "SURROGATES", "RPMNet", "build_surrogate", "surrogate_class"]

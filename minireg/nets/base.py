@@ -59,6 +59,10 @@ class Surrogate(nn.Module):
 
     model_cache_type = ModelCache
     source_graph_type = SourceGraph
+    #: ``forward(..., return_matches=True)`` also returns ``log_matches (B, N, M)``, each source
+    #: point's log-probabilities over the model points (what the optional correspondence loss of
+    #: ``TrainConfig.match_weight`` supervises). A surrogate that has them sets this to True.
+    returns_matches = False
 
     def encode_model(self, model) -> ModelCache:
         """``model (B, M, 3)`` metres -> its cache. Runs in the caller's grad mode."""
@@ -69,7 +73,8 @@ class Surrogate(nn.Module):
         raise NotImplementedError
 
     def forward(self, source, model, model_features=None, source_graph=None):
-        """``(X_t (B, N, 3), M (B, M, 3))`` -> ``(B, 4, 4)``; the caches are optional."""
+        """``(X_t (B, N, 3), M (B, M, 3))`` -> ``(B, 4, 4)``; the caches are optional. With
+        :attr:`returns_matches`, also takes ``return_matches=True`` -> ``(H, log_matches)``."""
         raise NotImplementedError
 
     def config(self) -> dict:

@@ -201,6 +201,7 @@ class DCP(Surrogate):
 
     model_cache_type = DCPModelCache
     source_graph_type = DCPSourceGraph
+    returns_matches = True
 
     def __init__(self, k=16, edge_channels=(32, 32, 64, 64), emb_dims=48, heads=2, ff_dims=96,
                  coord_scale=10.0, dynamic_graph=False, features="xyz"):

@@ -127,6 +127,7 @@ class RPMNet(Surrogate):
 
     model_cache_type = RPMNetModelCache
     source_graph_type = RPMNetSourceGraph
+    returns_matches = True
 
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
                  sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
@@ -214,7 +215,8 @@ class RPMNet(Surrogate):
         return RPMNetModelCache(model=model, features=self.features(scaled, offsets, graph.ppf),
                                 pool=self.annealing.pool(scaled, 1))
 
-    def forward(self, source, model, model_features=None, num_iter=None, source_graph=None):
+    def forward(self, source, model, model_features=None, num_iter=None, source_graph=None,
+                return_matches=False):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
 
         Args:
@@ -225,9 +227,13 @@ class RPMNet(Surrogate):
                 ``num_iter_eval``.
             source_graph: optional output of :meth:`encode_source` for this cloud or a rigidly
                 moved copy of it.
+            return_matches: also return the last iteration's log soft-correspondences
+                ``(B, N, M)``: its affinities ``log_alpha`` normalised over the model points
+                (before Sinkhorn and its slack), for a matching loss.
         Returns:
             ``(B, 4, 4)`` rigid transforms, the estimate of the last iteration (each iteration
-            solves for the full transform from the original source, i.e. the composition).
+            solves for the full transform from the original source, i.e. the composition), or
+            ``(H, log_matches)``.
         """
         check_pair(source, model, self.k, self._dtype())
         if num_iter is None:
@@ -245,11 +251,12 @@ class RPMNet(Surrogate):
         H = None
         for it in range(num_iter):
             with torch.set_grad_enabled(grad and it == num_iter - 1):
-                H = self._step(source, model, model_features, offsets, ppf, H)
-        return H
+                H, log_alpha = self._step(source, model, model_features, offsets, ppf, H)
+        return (H, torch.log_softmax(log_alpha, dim=-1)) if return_matches else H
 
     def _step(self, source, model, model_features, offsets, ppf, H):
-        """One match-and-solve iteration from the current estimate ``H`` (``None``: identity)."""
+        """One match-and-solve iteration from the current estimate ``H`` (``None``: identity):
+        the new estimate and the affinities ``log_alpha (B, N, M)`` it matched with."""
         moved, moved_offsets = source, offsets
         if H is not None:
             H = H.detach()
@@ -268,4 +275,4 @@ class RPMNet(Surrogate):
         matched = sinkhorn_match(log_alpha, values, self._config["sinkhorn_iters"])
         weights = matched[..., 3]  # (B, N), match mass not sent to the slack column
         target = matched[..., :3] / (weights.unsqueeze(-1) + 1e-8)  # weighted model points
-        return weighted_procrustes(source, target, weights)
+        return weighted_procrustes(source, target, weights), log_alpha
