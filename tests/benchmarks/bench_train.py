@@ -8,6 +8,7 @@ objects per batch: TUD-L has 3, LM-O's training objects 14).
 Usage::
 
     python tests/benchmarks/bench_train.py [--threads 1] [--repeats 5] [--objects 3] [--out FILE]
+        [--device cuda]   # on a GPU: what one epoch of a real train_real download costs there
 
 Prints a table and writes JSON (default ``tests/benchmarks/results/bench_train.json``). Times are
 the fastest of ``--repeats`` steps after two warm-up steps (the machine is shared: the minimum is
@@ -31,7 +32,7 @@ from minireg.train import TrainConfig, _predict, training_inputs
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_train.json"
 ROWS = [("dcp", {}), ("dcp", {"features": "ppf"}), ("dcp", {"features": "ppf+xyz"}),
-        ("rpmnet", {}), ("rpmnet", {"features": "ppf"})]
+        ("dcp", {"features": "hist+xyz"}), ("rpmnet", {}), ("rpmnet", {"features": "ppf"})]
 
 
 def _batch(batch, n_source, n_model, objects, generator):
@@ -46,11 +47,12 @@ def _batch(batch, n_source, n_model, objects, generator):
 def bench(name, kwargs, share, args):
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
-    net = build_surrogate(name, **kwargs).train()
+    net = build_surrogate(name, **kwargs).train().to(args.device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     config = TrainConfig(model=name, net_kwargs=kwargs, share_models=share)
     schedule = DiffusionConfig().train_schedule()
-    batch = _batch(args.batch, args.n_source, args.n_model, args.objects, g)
+    batch = {k: v.to(args.device) for k, v in
+             _batch(args.batch, args.n_source, args.n_model, args.objects, g).items()}
 
     def step():
         X_t, target = training_inputs(batch, config, schedule, g)
@@ -58,6 +60,8 @@ def bench(name, kwargs, share, args):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()  # time the work, not its launch
 
     median_ms, min_ms = timed(step, args.repeats, warmup=2)
     return {"net": name, "config": net.config(), "share_models": share,
@@ -75,11 +79,12 @@ def main():
     p.add_argument("--n-model", type=int, default=1024)
     p.add_argument("--objects", type=int, default=3)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     rows = [bench(name, kw, share, args) for name, kw in ROWS for share in (False, True)]
     print(f"batch {args.batch}, {args.n_source} / {args.n_model} points, {args.objects} objects "
-          f"per batch, {args.threads} thread(s)")
+          f"per batch, {args.device}, {args.threads} CPU thread(s)")
     print(f"{'net':<8}{'features':<10}{'shared':<8}{'params':>8}{'step s':>9}{'median':>9}"
           f"{'pairs/s':>9}")
     for r in rows:
@@ -88,7 +93,7 @@ def main():
               f"{r['parameters']:>8}{r['step_min_s']:>9.2f}{r['step_median_s']:>9.2f}"
               f"{r['pairs_per_s']:>9.1f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"threads": args.threads, "batch": args.batch, "n_source": args.n_source,
+    meta = {"device": args.device, "threads": args.threads, "batch": args.batch, "n_source": args.n_source,
             "n_model": args.n_model, "objects": args.objects, "repeats": args.repeats,
             "machine": f"{platform.machine()} {os.cpu_count()} cores", "torch": torch.__version__}
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
