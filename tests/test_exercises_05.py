@@ -1,119 +1,83 @@
-"""The graders of notebook 05 accept correct answers, refuse the library's own functions and
-reject wrong ones."""
-
-import math
+"""The grader of notebook 05 accepts correct answers, refuses the library's own functions and
+rejects wrong ones."""
 
 import torch
 from grading_helpers import _refuses, _rejects
 
-from minireg.exercises import ex05_nets
+from minireg.exercises import ex05_dcp
 from minireg.nets import common
+from minireg.nets.dcp import EdgeConv
 
 
-def _angle_atan2(a, b):
-    return torch.atan2(torch.linalg.cross(a, b).norm(dim=-1), (a * b).sum(-1))
+def _batched_rows(values, idx):  # values[b, idx[b, i, j]] by advanced indexing
+    return values[torch.arange(values.shape[0])[:, None, None], idx]
 
 
-def _angle_arccos(a, b):  # a careful arccos: clamped, and 0 for a zero vector
-    norms = a.norm(dim=-1) * b.norm(dim=-1)
-    cos = ((a * b).sum(-1) / norms.clamp(min=1e-30)).clamp(-1, 1)
-    return torch.where(norms > 0, torch.arccos(cos), torch.zeros_like(cos))
+def _edgeconv_max(theta_x, phi_x, idx):
+    return _batched_rows(theta_x, idx).amax(dim=2) - theta_x + phi_x
 
 
-def _ppf(angle):
-    def ppf(p, n_p, q, n_q):
-        d = q - p
-        return torch.stack([angle(n_p, d), angle(n_q, d), angle(n_p, n_q), d.norm(dim=-1)], -1)
-    return ppf
+def _edgeconv_max_torch_gather(theta_x, phi_x, idx):
+    B, N, k = idx.shape
+    rows = torch.gather(theta_x, 1, idx.reshape(B, N * k, 1).expand(-1, -1, theta_x.shape[-1]))
+    return rows.view(B, N, k, -1).max(dim=2).values - theta_x + phi_x
 
 
-def _affinity(feat_x, feat_m, beta, alpha):
-    return -beta[:, None, None] * (torch.cdist(feat_x, feat_m) ** 2 - alpha[:, None, None])
+def _edgeconv_max_loop(theta_x, phi_x, idx):
+    out = torch.empty_like(phi_x)
+    for b in range(idx.shape[0]):
+        for i in range(idx.shape[1]):
+            out[b, i] = theta_x[b, idx[b, i]].amax(dim=0) - theta_x[b, i] + phi_x[b, i]
+    return out
 
 
-def _affinity_expanded(feat_x, feat_m, beta, alpha):  # |f|^2 + |g|^2 - 2 f.g
-    d2 = (feat_x**2).sum(-1)[..., None] + (feat_m**2).sum(-1)[:, None] - 2 * feat_x @ feat_m.mT
-    return -beta.view(-1, 1, 1) * (d2 - alpha.view(-1, 1, 1))
-
-
-def test_ex05_1_accepts_correct_point_pair_features(capsys):
-    assert ex05_nets.check_point_pair_features(_ppf(_angle_atan2))
-    assert ex05_nets.check_point_pair_features(_ppf(_angle_arccos))
-    assert "all checks PASSED" in capsys.readouterr().out
-
-
-def _ppf_via_library(p, n_p, q, n_q):
-    """The library's features of each pair, as the neighbourhood ``(p, q)`` of a 2-point cloud."""
-    shape = p.shape[:-1]
-    points = torch.stack([p.reshape(-1, 3), q.reshape(-1, 3)], 1)          # (M, 2, 3)
-    normals = torch.stack([n_p.reshape(-1, 3), n_q.reshape(-1, 3)], 1)
-    idx = torch.tensor([[1], [0]]).expand(len(points), 2, 1)               # each point's partner
-    return common.point_pair_features(points, normals, idx)[1][:, 0, 0].reshape(*shape, 4)
+def test_ex05_1_accepts_correct_answers(capsys):
+    assert ex05_dcp.check_edgeconv_max(_edgeconv_max)
+    assert ex05_dcp.check_edgeconv_max(_edgeconv_max_torch_gather)
+    assert ex05_dcp.check_edgeconv_max(_edgeconv_max_loop)
+    assert capsys.readouterr().out.count("PASSED") >= 3
 
 
 def test_ex05_1_refuses_the_library(capsys):
-    _refuses(ex05_nets.check_point_pair_features, _ppf_via_library,
-             "minireg.nets.common.point_pair_features", capsys)
-    _refuses(ex05_nets.check_point_pair_features, _ppf(common._angle),  # held in a closure
-             "minireg.nets.common._angle", capsys)
+    _refuses(ex05_dcp.check_edgeconv_max, lambda t, p, idx: common.neighbour_max(t, idx) - t + p,
+             "minireg.nets.common.neighbour_max", capsys)
+    _refuses(ex05_dcp.check_edgeconv_max,
+             lambda t, p, idx: common.gather(t, idx).amax(dim=2) - t + p,
+             "minireg.nets.common.gather", capsys)
+
+    def via_dcp_module(t, p, idx):  # the name minireg.nets.dcp imported
+        from minireg.nets import dcp
+        return dcp.neighbour_max(t, idx) - t + p
+
+    _refuses(ex05_dcp.check_edgeconv_max, via_dcp_module, "minireg.nets.common.neighbour_max",
+             capsys)
 
 
-def test_ex05_2_has_no_library_function_to_refuse():
-    """RPMNet computes the affinities inline in its forward pass: nothing to forbid in 5.2."""
-    assert not hasattr(common, "annealed_affinity")
+def test_ex05_1_reference_is_the_library_edgeconv():
+    """Before its LayerNorm and LeakyReLU, minireg's EdgeConv computes what the grader expects."""
+    torch.manual_seed(0)
+    conv = EdgeConv(3, 8).double()
+    x = torch.randn(2, 30, 3, dtype=torch.float64)
+    idx = common.knn(x, 6)
+    h = ex05_dcp._edges_reference(x, conv.theta.weight, conv.phi(x), idx)
+    torch.testing.assert_close(torch.nn.functional.leaky_relu(conv.norm(h), 0.2), conv(x, idx))
 
 
-def test_ex05_1_rejects_wrong_point_pair_features(capsys):
-    def naive_arccos(a, b):  # NaN for the zero offset of a point paired with itself
-        return torch.arccos((a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)))
+def test_ex05_1_rejects_wrong_answers(capsys):
+    def no_centre(t, p, idx):  # max_j Theta x_j + Phi x_i: forgets - Theta x_i
+        return _batched_rows(t, idx).amax(dim=2) + p
 
-    def swapped(p, n_p, q, n_q):
-        return _ppf(_angle_atan2)(p, n_p, q, n_q)[..., [1, 0, 2, 3]]
+    def first_cloud_only(t, p, idx):  # every batch element indexes batch element 0
+        return t[0][idx].amax(dim=2) - t + p
 
-    def degrees(p, n_p, q, n_q):
-        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
-        return torch.cat([out[..., :3] * 180 / math.pi, out[..., 3:]], -1)
+    def mean_pool(t, p, idx):
+        return _batched_rows(t, idx).mean(dim=2) - t + p
 
-    def squared_distance(p, n_p, q, n_q):
-        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
-        return torch.cat([out[..., :3], out[..., 3:] ** 2], -1)
+    def edges_unpooled(t, p, idx):  # (B, N, k, C): the max is missing
+        return _batched_rows(t, idx) - t[:, :, None] + p[:, :, None]
 
-    def cosines(p, n_p, q, n_q):
-        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
-        return torch.cat([out[..., :3].cos(), out[..., 3:]], -1)
-
-    assert "NaN" in _rejects(ex05_nets.check_point_pair_features, _ppf(naive_arccos), capsys)
-    for wrong in (swapped, degrees, squared_distance, cosines):
-        _rejects(ex05_nets.check_point_pair_features, wrong, capsys)
-
-    def mirrored_normal(p, n_p, q, n_q):  # uses -n_q: not the unsigned angle of the given normal
-        return _ppf(_angle_atan2)(p, n_p, q, -n_q)
-
-    out = _rejects(ex05_nets.check_point_pair_features, mirrored_normal, capsys)
-    assert "distinct points" in out
-
-
-def test_ex05_2_accepts_correct_affinities(capsys):
-    assert ex05_nets.check_annealed_affinity(_affinity)
-    assert ex05_nets.check_annealed_affinity(_affinity_expanded)
-    assert "all checks PASSED" in capsys.readouterr().out
-
-
-def test_ex05_2_rejects_wrong_affinities(capsys):
-    def unit_shortcut(feat_x, feat_m, beta, alpha):  # valid for unit features only
-        return (2 * beta[:, None, None] * feat_x @ feat_m.mT
-                - (beta * (2 - alpha))[:, None, None])
-
-    def alpha_unscaled(feat_x, feat_m, beta, alpha):
-        return -beta[:, None, None] * torch.cdist(feat_x, feat_m) ** 2 + alpha[:, None, None]
-
-    def plain_distance(feat_x, feat_m, beta, alpha):
-        return -beta[:, None, None] * (torch.cdist(feat_x, feat_m) - alpha[:, None, None])
-
-    def sign_flipped(feat_x, feat_m, beta, alpha):
-        return -_affinity(feat_x, feat_m, beta, alpha)
-
-    out = _rejects(ex05_nets.check_annealed_affinity, unit_shortcut, capsys)
-    assert "unit features, as in RPMNet: PASSED" in out and "any length" in out
-    for wrong in (alpha_unscaled, plain_distance, sign_flipped):
-        _rejects(ex05_nets.check_annealed_affinity, wrong, capsys)
+    assert "subtract theta_x of i" in _rejects(ex05_dcp.check_edgeconv_max, no_centre, capsys)
+    assert "own points" in _rejects(ex05_dcp.check_edgeconv_max, first_cloud_only, capsys)
+    _rejects(ex05_dcp.check_edgeconv_max, mean_pool, capsys)
+    assert "expected shape" in _rejects(ex05_dcp.check_edgeconv_max, edges_unpooled, capsys)
+    _rejects(ex05_dcp.check_edgeconv_max, lambda t, p, idx: (t + p).tolist(), capsys)

@@ -1,125 +1,119 @@
 """The graders of notebook 06 accept correct answers, refuse the library's own functions and
 reject wrong ones."""
 
+import math
+
 import torch
 from grading_helpers import _refuses, _rejects
 
-from minireg import diffusion, lie
-from minireg.exercises import ex06_training
-from minireg.schedules import cosine_schedule
-from minireg.train import TrainConfig, training_inputs
+from minireg.exercises import ex06_rpmnet
+from minireg.nets import common
 
 
-def _pair_eq56(source, H0, t, schedule, eps, gamma, left=True, weight="sqrt", target="right"):
-    """Eq. 5-6 written out; the keyword arguments introduce the mistakes the grader must catch."""
-    abar = schedule.alphas_cumprod[t].to(H0.dtype)[:, None]          # (B, 1)
-    w = abar.sqrt() if weight == "sqrt" else abar
-    F = lie.se3_exp((1 - w) * lie.se3_log(lie.se3_inverse(H0))) @ H0  # Eq. 6
-    P = lie.se3_exp(gamma * (1 - abar).sqrt() * eps)                 # Eq. 5's perturbation
-    H_t = P @ F if left else F @ P
-    X_t = lie.transform_points(H_t, source)
-    tgt = H0 @ lie.se3_inverse(H_t) if target == "right" else lie.se3_inverse(H_t) @ H0
-    return X_t, tgt
+def _angle_atan2(a, b):
+    return torch.atan2(torch.linalg.cross(a, b).norm(dim=-1), (a * b).sum(-1))
 
 
-def _pair_interpolate(source, H0, t, schedule, eps, gamma):  # Exp(w Log H0): the same geodesic
-    abar = schedule.alphas_cumprod[t].to(H0.dtype)[:, None]
-    H_t = lie.se3_exp(gamma * (1 - abar).sqrt() * eps) @ lie.se3_interpolate(H0, abar[:, 0].sqrt())
-    return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
+def _angle_arccos(a, b):  # a careful arccos: clamped, and 0 for a zero vector
+    norms = a.norm(dim=-1) * b.norm(dim=-1)
+    cos = ((a * b).sum(-1) / norms.clamp(min=1e-30)).clamp(-1, 1)
+    return torch.where(norms > 0, torch.arccos(cos), torch.zeros_like(cos))
 
 
-def test_ex06_1_accepts_correct_training_pairs(capsys):
-    assert ex06_training.check_sample_training_pair(_pair_eq56)
-    assert ex06_training.check_sample_training_pair(_pair_interpolate)
+def _ppf(angle):
+    def ppf(p, n_p, q, n_q):
+        d = q - p
+        return torch.stack([angle(n_p, d), angle(n_q, d), angle(n_p, n_q), d.norm(dim=-1)], -1)
+    return ppf
+
+
+def _affinity(feat_x, feat_m, beta, alpha):
+    return -beta[:, None, None] * (torch.cdist(feat_x, feat_m) ** 2 - alpha[:, None, None])
+
+
+def _affinity_expanded(feat_x, feat_m, beta, alpha):  # |f|^2 + |g|^2 - 2 f.g
+    d2 = (feat_x**2).sum(-1)[..., None] + (feat_m**2).sum(-1)[:, None] - 2 * feat_x @ feat_m.mT
+    return -beta.view(-1, 1, 1) * (d2 - alpha.view(-1, 1, 1))
+
+
+def test_ex06_1_accepts_correct_point_pair_features(capsys):
+    assert ex06_rpmnet.check_point_pair_features(_ppf(_angle_atan2))
+    assert ex06_rpmnet.check_point_pair_features(_ppf(_angle_arccos))
     assert "all checks PASSED" in capsys.readouterr().out
+
+
+def _ppf_via_library(p, n_p, q, n_q):
+    """The library's features of each pair, as the neighbourhood ``(p, q)`` of a 2-point cloud."""
+    shape = p.shape[:-1]
+    points = torch.stack([p.reshape(-1, 3), q.reshape(-1, 3)], 1)          # (M, 2, 3)
+    normals = torch.stack([n_p.reshape(-1, 3), n_q.reshape(-1, 3)], 1)
+    idx = torch.tensor([[1], [0]]).expand(len(points), 2, 1)               # each point's partner
+    return common.point_pair_features(points, normals, idx)[1][:, 0, 0].reshape(*shape, 4)
 
 
 def test_ex06_1_refuses_the_library(capsys):
-    def via_q_sample(source, H0, t, schedule, eps, gamma):
-        H_t = diffusion.q_sample(H0, t, schedule, gamma, noise=eps)
-        return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
-
-    def via_training_inputs(source, H0, t, schedule, eps, gamma):  # t and eps are ignored here
-        config = TrainConfig(mode="diffusion")
-        return training_inputs({"source": source, "H0": H0}, config, schedule,
-                               torch.Generator().manual_seed(0))
-
-    _refuses(ex06_training.check_sample_training_pair, via_q_sample, "minireg.diffusion.q_sample",
-             capsys)
-    _refuses(ex06_training.check_sample_training_pair, via_training_inputs,
-             "minireg.train.training_inputs", capsys)
+    _refuses(ex06_rpmnet.check_point_pair_features, _ppf_via_library,
+             "minireg.nets.common.point_pair_features", capsys)
+    _refuses(ex06_rpmnet.check_point_pair_features, _ppf(common._angle),  # held in a closure
+             "minireg.nets.common._angle", capsys)
 
 
-def test_ex06_1_reference_is_what_training_inputs_draws():
-    """The graded formula, fed training_inputs' own draws of t and eps, gives its outputs."""
-    g = torch.Generator().manual_seed(5)
-    B = 6
-    source = 0.05 * torch.randn(B, 40, 3, generator=g)
-    H0 = lie.random_se3(B, trans_scale=0.05, generator=g)
-    config = TrainConfig(mode="diffusion")
-    schedule = config.diffusion.train_schedule()
-    X_ref, target_ref = training_inputs({"source": source, "H0": H0}, config, schedule,
-                                        torch.Generator().manual_seed(9))
-    g = torch.Generator().manual_seed(9)
-    t = torch.randint(1, schedule.T + 1, (B,), generator=g)
-    eps = torch.randn(B, 6, generator=g)
-    X_t, target = _pair_eq56(source, H0, t, schedule, eps, config.diffusion.gamma)
-    torch.testing.assert_close(X_t, X_ref, atol=2e-5, rtol=0)
-    torch.testing.assert_close(target, target_ref, atol=2e-5, rtol=0)
+def test_ex06_2_has_no_library_function_to_refuse():
+    """RPMNet computes the affinities inline in its forward pass: nothing to forbid in 6.2."""
+    assert not hasattr(common, "annealed_affinity")
 
 
-def test_ex06_1_rejects_wrong_training_pairs(capsys):
-    def right_perturbation(*args):
-        return _pair_eq56(*args, left=False)
+def test_ex06_1_rejects_wrong_point_pair_features(capsys):
+    def naive_arccos(a, b):  # NaN for the zero offset of a point paired with itself
+        return torch.arccos((a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)))
 
-    def alpha_bar_weight(*args):
-        return _pair_eq56(*args, weight="abar")
+    def swapped(p, n_p, q, n_q):
+        return _ppf(_angle_atan2)(p, n_p, q, n_q)[..., [1, 0, 2, 3]]
 
-    def target_left(*args):
-        return _pair_eq56(*args, target="left")
+    def degrees(p, n_p, q, n_q):
+        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
+        return torch.cat([out[..., :3] * 180 / math.pi, out[..., 3:]], -1)
 
-    def fixed_gamma(source, H0, t, schedule, eps, gamma):
-        return _pair_eq56(source, H0, t, schedule, eps, 0.1)
+    def squared_distance(p, n_p, q, n_q):
+        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
+        return torch.cat([out[..., :3], out[..., 3:] ** 2], -1)
 
-    def alphas_not_cumprod(source, H0, t, schedule, eps, gamma):
-        w = schedule.alphas[t].to(H0.dtype).sqrt()[:, None]
-        H_t = lie.se3_exp(gamma * (1 - w**2).sqrt() * eps) @ lie.se3_interpolate(H0, w[:, 0])
-        return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
+    def cosines(p, n_p, q, n_q):
+        out = _ppf(_angle_atan2)(p, n_p, q, n_q)
+        return torch.cat([out[..., :3].cos(), out[..., 3:]], -1)
 
-    def target_only(source, H0, t, schedule, eps, gamma):
-        return _pair_eq56(source, H0, t, schedule, eps, gamma)[1]
+    assert "NaN" in _rejects(ex06_rpmnet.check_point_pair_features, _ppf(naive_arccos), capsys)
+    for wrong in (swapped, degrees, squared_distance, cosines):
+        _rejects(ex06_rpmnet.check_point_pair_features, wrong, capsys)
 
-    out = _rejects(ex06_training.check_sample_training_pair, fixed_gamma, capsys)
-    assert "cosine schedule, T = 200: X_t: PASSED" in out and "gamma = 0.05" in out
-    out = _rejects(ex06_training.check_sample_training_pair, target_left, capsys)
-    assert "X_t: PASSED" in out and "H_t_to_0: FAILED" in out
-    for wrong in (right_perturbation, alpha_bar_weight, alphas_not_cumprod, target_only):
-        _rejects(ex06_training.check_sample_training_pair, wrong, capsys)
+    def mirrored_normal(p, n_p, q, n_q):  # uses -n_q: not the unsigned angle of the given normal
+        return _ppf(_angle_atan2)(p, n_p, q, -n_q)
+
+    out = _rejects(ex06_rpmnet.check_point_pair_features, mirrored_normal, capsys)
+    assert "distinct points" in out
 
 
-def test_ex06_2_accepts_the_plain_task_draw(capsys):
-    assert ex06_training.check_plain_task_draw(lambda s: (s.T, torch.zeros(6)))
-    assert ex06_training.check_plain_task_draw(
-        lambda s: (torch.tensor(s.T), torch.zeros(6, dtype=torch.float64)))
+def test_ex06_2_accepts_correct_affinities(capsys):
+    assert ex06_rpmnet.check_annealed_affinity(_affinity)
+    assert ex06_rpmnet.check_annealed_affinity(_affinity_expanded)
     assert "all checks PASSED" in capsys.readouterr().out
 
 
-def test_ex06_2_rejects_other_draws(capsys):
-    out = _rejects(ex06_training.check_plain_task_draw, lambda s: (0, torch.zeros(6)), capsys)
-    assert "1..T" in out
-    _rejects(ex06_training.check_plain_task_draw, lambda s: (1, torch.zeros(6)), capsys)
-    _rejects(ex06_training.check_plain_task_draw, lambda s: (s.T, 0.1 * torch.ones(6)), capsys)
-    _rejects(ex06_training.check_plain_task_draw, lambda s: (200, torch.zeros(6)), capsys)
-    _rejects(ex06_training.check_plain_task_draw, lambda s: (s.T // 2, torch.zeros(6)), capsys)
-    out = _rejects(ex06_training.check_plain_task_draw, lambda s: (s.T, torch.zeros(1, 6)),
-                   capsys)
-    assert "shape (6,)" in out
+def test_ex06_2_rejects_wrong_affinities(capsys):
+    def unit_shortcut(feat_x, feat_m, beta, alpha):  # valid for unit features only
+        return (2 * beta[:, None, None] * feat_x @ feat_m.mT
+                - (beta * (2 - alpha))[:, None, None])
 
+    def alpha_unscaled(feat_x, feat_m, beta, alpha):
+        return -beta[:, None, None] * torch.cdist(feat_x, feat_m) ** 2 + alpha[:, None, None]
 
-def test_ex06_2_plain_draw_is_the_plain_task_up_to_alpha_bar_T():
-    """With (T, 0) the input is X moved by Exp(sqrt(alpha_bar_T) Log H0): almost X for cosine."""
-    s = cosine_schedule(200)
-    H0 = lie.random_se3(4, trans_scale=0.05, generator=torch.Generator().manual_seed(3),
-                        dtype=torch.float64)
-    H_T = lie.se3_interpolate(H0, s.alphas_cumprod[s.T].sqrt().expand(4))
-    assert lie.se3_log(H_T).norm(dim=-1).max() < 1e-3 * lie.se3_log(H0).norm(dim=-1).max()
+    def plain_distance(feat_x, feat_m, beta, alpha):
+        return -beta[:, None, None] * (torch.cdist(feat_x, feat_m) - alpha[:, None, None])
+
+    def sign_flipped(feat_x, feat_m, beta, alpha):
+        return -_affinity(feat_x, feat_m, beta, alpha)
+
+    out = _rejects(ex06_rpmnet.check_annealed_affinity, unit_shortcut, capsys)
+    assert "unit features, as in RPMNet: PASSED" in out and "any length" in out
+    for wrong in (alpha_unscaled, plain_distance, sign_flipped):
+        _rejects(ex06_rpmnet.check_annealed_affinity, wrong, capsys)

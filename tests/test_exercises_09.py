@@ -1,133 +1,130 @@
-"""The graders of notebook 09 accept correct answers, refuse the library's own functions and
-reject wrong ones."""
+"""The graders of notebook 09 accept hand-written answers, refuse the library's own functions and
+reject the usual mistakes, without printing reference values."""
 
-import itertools
+import functools
+import math
 
+import pytest
 import torch
 from grading_helpers import _refuses, _rejects
 
-from minireg import diffusion, lie
-from minireg.exercises import ex09_ablations
-from minireg.schedules import NoiseSchedule, cosine_schedule, linear_schedule
+from minireg import lie
+from minireg.exercises import ex09_eval
+from minireg.metrics import add_error, map_at, map_per_object, pose_errors
 
 
-def _respaced_betas(alphas_cumprod, steps, rounding=torch.round):
-    T = alphas_cumprod.numel() - 1
-    tau = rounding(torch.linspace(0, T, steps + 1, dtype=torch.float64)).long()
-    abar = alphas_cumprod[tau]
-    return torch.cat([abar.new_zeros(1), 1 - abar[1:] / abar[:-1]])
+def test_grader_refuses_a_non_callable():
+    with pytest.raises(TypeError, match="pass your function"):
+        ex09_eval.check_add_s(42)
 
 
-def _respaced_betas_loop(alphas_cumprod, steps):  # plain Python, round half up
-    T = alphas_cumprod.numel() - 1
-    tau = [int(i * T / steps + 0.5) for i in range(steps + 1)]
-    betas = [0.0] + [1 - (alphas_cumprod[b] / alphas_cumprod[a]).item()
-                     for a, b in itertools.pairwise(tau)]
-    return torch.tensor(betas, dtype=torch.float64)
+# --- 9.1 map_per_object ------------------------------------------------------------------------
+
+def _per_object_library(errors, obj_ids, thr):
+    return {k: v[thr] for k, v in map_per_object(errors, obj_ids, thr).items()}
 
 
-def _fractions(schedule):
-    s = torch.zeros(schedule.T + 1, dtype=torch.float64)
-    for t in range(schedule.T, 0, -1):  # Log H_{t-1} = lambda0 Log H_0 + lambda1 Log H_t
-        s[t - 1] = schedule.posterior_mean_coef1[t] + schedule.posterior_mean_coef2[t] * s[t]
-    return s
+def _per_object_by_hand(errors, obj_ids, thr):
+    out = {}
+    for o in sorted(set(obj_ids.tolist())):
+        e = errors[obj_ids == o]
+        out[o] = sum(1 for v in e.tolist() if v < thr) / len(e)  # NaN < thr is False
+    return out
 
 
-def test_ex09_1_accepts_correct_respacing(capsys):
-    assert ex09_ablations.check_respaced_betas(_respaced_betas)
-    assert ex09_ablations.check_respaced_betas(_respaced_betas_loop)
+def test_map_per_object_refuses_the_library(capsys):
+    _refuses(ex09_eval.check_map_per_object, _per_object_library, "minireg.metrics.map_per_object",
+             capsys)
+    _refuses(ex09_eval.check_map_per_object,  # map_at on each object's errors
+             lambda e, ids, t: {o: map_at(e[ids == o], t)[t] for o in ids.unique().tolist()},
+             "minireg.metrics.map_at", capsys)
+
+
+def test_map_per_object_accepts_by_hand(capsys):
+    assert ex09_eval.check_map_per_object(_per_object_by_hand)
+    assert ex09_eval.check_map_per_object(  # tensor values and tensor keys are accepted too
+        lambda e, ids, t: {o: (e[ids == o] < t).double().mean() for o in ids.unique()})
     assert "all checks PASSED" in capsys.readouterr().out
 
 
-def test_ex09_1_refuses_the_library(capsys):
-    def via_respace(alphas_cumprod, steps):
-        betas = torch.cat([alphas_cumprod.new_zeros(1), 1 - alphas_cumprod[1:] / alphas_cumprod[:-1]])
-        return NoiseSchedule(betas).respace(steps).betas
+def test_map_per_object_rejects_wrong(capsys):
+    def at_or_below(e, ids, t):
+        return {o: (e[ids == o] <= t).double().mean().item() for o in ids.unique().tolist()}
 
-    _refuses(ex09_ablations.check_respaced_betas, via_respace,
-             "minireg.schedules.NoiseSchedule.respace", capsys)
+    def nan_dropped(e, ids, t):  # failed predictions left out of the denominator
+        out = {}
+        for o in ids.unique().tolist():
+            v = e[(ids == o) & e.isfinite()]
+            out[o] = (v < t).double().mean().item()
+        return out
 
+    def by_position(e, ids, t):  # keys 0, 1, 2 instead of the object ids
+        return {i: v for i, v in enumerate(_per_object_by_hand(e, ids, t).values())}
 
-def test_ex09_1_reference_is_the_library():
-    for schedule, steps in ex09_ablations._RESPACE_CASES:
-        torch.testing.assert_close(_respaced_betas(schedule.alphas_cumprod, steps),
-                                   schedule.respace(steps).betas, atol=1e-12, rtol=0)
+    def pooled(e, ids, t):
+        frac = (e < t).double().mean().item()
+        return {o: frac for o in ids.unique().tolist()}
 
-
-def test_ex09_1_rejects_wrong_respacing(capsys):
-    def floored(alphas_cumprod, steps):  # truncates 66.67 to 66
-        return _respaced_betas(alphas_cumprod, steps, rounding=torch.floor)
-
-    def subsampled_betas(alphas_cumprod, steps):  # keeps beta at the kept times instead
-        betas = NoiseSchedule(torch.cat([alphas_cumprod.new_zeros(1),
-                                         1 - alphas_cumprod[1:] / alphas_cumprod[:-1]])).betas
-        T = alphas_cumprod.numel() - 1
-        tau = torch.linspace(0, T, steps + 1, dtype=torch.float64).round().long()
-        return torch.cat([betas.new_zeros(1), betas[tau[1:]]])
-
-    def fresh_cosine(alphas_cumprod, steps):  # a new cosine schedule: differs by the clip at T
-        return cosine_schedule(steps).betas
-
-    def no_beta0(alphas_cumprod, steps):
-        return _respaced_betas(alphas_cumprod, steps)[1:]
-
-    out = _rejects(ex09_ablations.check_respaced_betas, floored, capsys)
-    assert "cosine200 -> 5 steps: PASSED" in out and "-> 3 steps: FAILED" in out
-    for wrong in (fresh_cosine, subsampled_betas, no_beta0):
-        _rejects(ex09_ablations.check_respaced_betas, wrong, capsys)
+    assert "strict" in _rejects(ex09_eval.check_map_per_object, at_or_below, capsys)
+    assert "denominator" in _rejects(ex09_eval.check_map_per_object, nan_dropped, capsys)
+    assert "ids as keys" in _rejects(ex09_eval.check_map_per_object, by_position, capsys)
+    _rejects(ex09_eval.check_map_per_object, pooled, capsys)
+    _rejects(ex09_eval.check_map_per_object, lambda e, ids, t: list(range(3)), capsys)
 
 
-def test_ex09_2_refuses_the_library(capsys):
-    def via_posterior_mean(schedule):  # runs a pose through Eq. 12 instead of deriving s_t
-        xi = torch.tensor([[0.0, 0.0, 0.0, 0.3, 0.2, 0.1]], dtype=torch.float64)
-        H0, H = lie.se3_exp(xi), torch.eye(4, dtype=torch.float64)[None]
-        s = torch.zeros(schedule.T + 1, dtype=torch.float64)
-        for t in range(schedule.T, 0, -1):
-            H = diffusion.posterior_mean(H0, H, t, schedule)
-            s[t - 1] = (lie.se3_log(H) * xi).sum() / (xi * xi).sum()
-        return s
+# --- 9.2 add_s ---------------------------------------------------------------------------------
 
-    _refuses(ex09_ablations.check_step_fractions, ex09_ablations._oracle_fractions,
-             "minireg.diffusion.reverse_step", capsys)
-    _refuses(ex09_ablations.check_step_fractions, lambda s: ex09_ablations._oracle_fractions(s),
-             "minireg.diffusion.reverse_step", capsys)
-    _refuses(ex09_ablations.check_step_fractions, via_posterior_mean,
-             "minireg.diffusion.posterior_mean", capsys)
+def _add_s_by_hand(H_hat, H, m):
+    X = m @ H_hat[:, :3, :3].transpose(1, 2) + H_hat[:, None, :3, 3]  # (B, M, 3)
+    Y = m @ H[:, :3, :3].transpose(1, 2) + H[:, None, :3, 3]
+    return (X[:, :, None] - Y[:, None]).norm(dim=-1).amin(-1).mean(-1)
 
 
-def test_ex09_2_accepts_correct_fractions(capsys):
-    assert ex09_ablations.check_step_fractions(_fractions)
+def test_add_s_refuses_the_library(capsys):
+    _refuses(ex09_eval.check_add_s, lambda a, b, m: add_error(a, b, m, symmetric=True),
+             "minireg.metrics.add_error", capsys)
+    _refuses(ex09_eval.check_add_s, functools.partial(add_error, symmetric=True),
+             "minireg.metrics.add_error", capsys)
+
+    def via_pose_errors(H_hat, H, m):
+        sample = {"H0": H, "source_centroid": H.new_zeros(len(H), 3),
+                  "model": m.expand(len(H), -1, -1), "symmetric": True}
+        return pose_errors(H_hat, sample).add_cm / 100
+
+    _refuses(ex09_eval.check_add_s, via_pose_errors, "minireg.metrics.pose_errors", capsys)
+
+
+def test_add_s_accepts_by_hand(capsys):
+    assert ex09_eval.check_add_s(_add_s_by_hand)
+    assert ex09_eval.check_add_s(  # via minireg.lie and torch.cdist
+        lambda a, b, m: torch.cdist(lie.transform_points(a, m),
+                                    lie.transform_points(b, m)).amin(-1).mean(-1))
     assert "all checks PASSED" in capsys.readouterr().out
 
 
-def test_ex09_2_fractions_properties():
-    for schedule in (cosine_schedule(5), linear_schedule(5), cosine_schedule(200).respace(5)):
-        s = _fractions(schedule)
-        assert s[-1] == 0 and abs(s[0] - 1) < 1e-12
-        assert (s.diff() < 0).all()  # s grows as t falls
-    # cosine: alpha_bar_T ~ 0, so the identity lies on the forward path: s_t = sqrt(alpha_bar_t)
-    s5 = cosine_schedule(5)
-    torch.testing.assert_close(_fractions(s5)[:-1], s5.sqrt_alphas_cumprod[:-1], atol=1e-3,
-                               rtol=0)
+def test_add_s_rejects_wrong(capsys):
+    def add(H_hat, H, m):  # index-matched ADD
+        X = lie.transform_points(H_hat, m.expand(len(H), -1, -1))
+        return (X - lie.transform_points(H, m.expand(len(H), -1, -1))).norm(dim=-1).mean(-1)
+
+    def wrong_direction(H_hat, H, m):  # for each ground-truth point, the closest prediction
+        return torch.cdist(lie.transform_points(H, m),
+                           lie.transform_points(H_hat, m)).amin(-1).mean(-1)
+
+    def max_not_mean(H_hat, H, m):
+        return torch.cdist(lie.transform_points(H_hat, m),
+                           lie.transform_points(H, m)).amin(-1).amax(-1)
+
+    assert "closest point" in _rejects(ex09_eval.check_add_s, add, capsys)
+    _rejects(ex09_eval.check_add_s, wrong_direction, capsys)
+    _rejects(ex09_eval.check_add_s, max_not_mean, capsys)
+    _rejects(ex09_eval.check_add_s, lambda a, b, m: 0.0, capsys)
 
 
-def test_ex09_2_rejects_wrong_fractions(capsys):
-    def forward_path(schedule):  # sqrt(alpha_bar_t): close for cosine, wrong for linear
-        s = schedule.sqrt_alphas_cumprod.clone()
-        s[-1] = 0.0
-        return s
-
-    def lambda0_only(schedule):  # forgets the lambda_1 term
-        s = schedule.posterior_mean_coef1.clone()
-        s[-1] = 0.0
-        return s
-
-    def off_by_one(schedule):  # uses the coefficients of t - 1
-        s = torch.zeros(schedule.T + 1, dtype=torch.float64)
-        for t in range(schedule.T, 0, -1):
-            s[t - 1] = (schedule.posterior_mean_coef1[t - 1]
-                        + schedule.posterior_mean_coef2[t - 1] * s[t])
-        return s
-
-    for wrong in (forward_path, lambda0_only, off_by_one):
-        _rejects(ex09_ablations.check_step_fractions, wrong, capsys)
+def test_cylinder_fixture_is_symmetric_under_10_degree_turns():
+    cyl = ex09_eval._cylinder()
+    assert cyl.shape == (576, 3) and cyl.dtype == torch.float64
+    turned = lie.transform_points(ex09_eval._about_z(40.0), cyl)
+    assert torch.cdist(turned, cyl).amin(-1).max() < 1e-7           # same set of points
+    assert (turned - cyl).norm(dim=-1).mean() > 0.02                # but every point moved
+    assert math.isclose(cyl[:, 2].abs().max().item(), 0.06)

@@ -19,7 +19,7 @@ GRADERS = [
 
 
 def test_every_notebook_has_graders():
-    assert len({g.__module__ for g in GRADERS}) == 10, sorted({g.__module__ for g in GRADERS})
+    assert len({g.__module__ for g in GRADERS}) == 11, sorted({g.__module__ for g in GRADERS})
 
 
 @pytest.mark.parametrize("grader", GRADERS,

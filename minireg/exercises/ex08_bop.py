@@ -1,7 +1,7 @@
-"""Graders for notebook 07 (BOP data: from depth images to registration pairs).
+"""Graders for notebook 08 (BOP data: from depth images to registration pairs).
 
-* 7.1 :func:`check_project_points`: the pinhole projection, the inverse of back-projection.
-* 7.2 :func:`check_gt_box_crop`: the reference code's crop to the ground-truth box (the leak).
+* 8.1 :func:`check_project_points`: the pinhole projection, the inverse of back-projection.
+* 8.2 :func:`check_gt_box_crop`: the reference code's crop to the ground-truth box (the leak).
 """
 
 import numpy as np
@@ -15,7 +15,7 @@ K_TUDL = ((515.0, 0.0, 321.566), (0.0, 515.0, 214.08), (0.0, 0.0, 1.0))
 K_LM = ((572.4114, 0.0, 325.2611), (0.0, 573.57043, 242.04899), (0.0, 0.0, 1.0))
 
 
-@grader("7.1 project_points")
+@grader("8.1 project_points")
 def check_project_points(student_fn, label):
     """Grade ``student_fn(points (P, 3) camera frame metres, K (3, 3)) -> uv (P, 2)`` pixels."""
     g = torch.Generator().manual_seed(70)
@@ -58,7 +58,7 @@ def _crop_cases():
     return cases
 
 
-@grader("7.2 gt_box_crop", forbid=("minireg.data.pairs.gt_box_crop",))
+@grader("8.2 gt_box_crop", forbid=("minireg.data.pairs.gt_box_crop",))
 def check_gt_box_crop(student_fn, label):
     """Grade ``student_fn(points (P, 3) camera metres, cam_T_m2c (4, 4), bounds (2, 3)) -> keep (P,)``.
 

@@ -1,7 +1,7 @@
-"""Graders for notebook 05 (the surrogate networks, DCP and RPMNet).
+"""Graders for notebook 06 (RPMNet).
 
-* 5.1 :func:`check_point_pair_features`: RPMNet's point-pair features of a pair of oriented points.
-* 5.2 :func:`check_annealed_affinity`: RPMNet's affinities ``-beta (|f_i - g_j|^2 - alpha)``.
+* 6.1 :func:`check_point_pair_features`: RPMNet's point-pair features of a pair of oriented points.
+* 6.2 :func:`check_annealed_affinity`: RPMNet's affinities ``-beta (|f_i - g_j|^2 - alpha)``.
 """
 
 import torch
@@ -26,7 +26,7 @@ def _pairs(points, normals, idx):
     return p, n_p, gather(points, idx), gather(normals, idx)
 
 
-@grader("5.1 point_pair_features", forbid=("minireg.nets.common.point_pair_features",
+@grader("6.1 point_pair_features", forbid=("minireg.nets.common.point_pair_features",
                                            "minireg.nets.common._angle"))
 def check_point_pair_features(student_fn, label):
     """Grade ``student_fn(p, n_p, q, n_q) -> (..., 4)``; each input ``(..., 3)``, normals unit.
@@ -65,7 +65,7 @@ def check_point_pair_features(student_fn, label):
                 rtol=0)
 
 
-@grader("5.2 annealed_affinity")
+@grader("6.2 annealed_affinity")
 def check_annealed_affinity(student_fn, label):
     """Grade ``student_fn(feat_x (B, N, F), feat_m (B, M, F), beta (B,), alpha (B,)) -> (B, N, M)``.
 

@@ -1,7 +1,7 @@
-"""Graders for notebook 08 (the evaluation: Table 1 with the classical baselines).
+"""Graders for notebook 09 (the evaluation: Table 1 with the classical baselines).
 
-* 8.1 :func:`check_map_per_object`: the paper's "mAP" per object from per-instance errors.
-* 8.2 :func:`check_add_s`: BOP's ADD-S (closest-point distance) for symmetric objects.
+* 9.1 :func:`check_map_per_object`: the paper's "mAP" per object from per-instance errors.
+* 9.2 :func:`check_add_s`: BOP's ADD-S (closest-point distance) for symmetric objects.
 """
 
 import math
@@ -31,7 +31,7 @@ def _error_cases(g):
             ("an object with a single instance", lone, lone_ids, 1.0))
 
 
-@grader("8.1 map_per_object",
+@grader("9.1 map_per_object",
         forbid=("minireg.metrics.map_per_object", "minireg.metrics.map_at"))
 def check_map_per_object(student_fn, label):
     """Grade ``student_fn(errors (K,), obj_ids (K,), threshold) -> {obj_id: fraction}``.
@@ -98,7 +98,7 @@ def _about_z(angle_deg):
     return H
 
 
-@grader("8.2 add_s", forbid=("minireg.metrics.add_error", "minireg.metrics.pose_errors"))
+@grader("9.2 add_s", forbid=("minireg.metrics.add_error", "minireg.metrics.pose_errors"))
 def check_add_s(student_fn, label):
     """Grade ``student_fn(H_hat (B, 4, 4), H (B, 4, 4), model_points (M, 3)) -> (B,)`` metres.
 

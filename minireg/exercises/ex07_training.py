@@ -1,8 +1,8 @@
-"""Graders for notebook 06 (training a surrogate with Alg. 1).
+"""Graders for notebook 07 (training a surrogate with Alg. 1).
 
-* 6.1 :func:`check_sample_training_pair`: Alg. 1's diffused input ``X_t`` and target ``H_{t->0}``
+* 7.1 :func:`check_sample_training_pair`: Alg. 1's diffused input ``X_t`` and target ``H_{t->0}``
   from given ``t`` and unit noise ``eps`` (Eq. 5, 6 and 11).
-* 6.2 :func:`check_plain_task_draw`: the ``(t, eps)`` for which Alg. 1 hands the network the plain
+* 7.2 :func:`check_plain_task_draw`: the ``(t, eps)`` for which Alg. 1 hands the network the plain
   registration task.
 """
 
@@ -32,7 +32,7 @@ def _reference(source, H0, t, schedule, eps, gamma):
     return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)
 
 
-@grader("6.1 sample_training_pair",
+@grader("7.1 sample_training_pair",
         forbid=("minireg.diffusion.q_sample", "minireg.train.training_inputs"))
 def check_sample_training_pair(student_fn, label):
     """Grade ``student_fn(source, H0, t, schedule, eps, gamma) -> (X_t, H_t_to_0)``.
@@ -67,7 +67,7 @@ def check_sample_training_pair(student_fn, label):
                     "(in that order)", **tol)
 
 
-@grader("6.2 plain_task_draw")
+@grader("7.2 plain_task_draw")
 def check_plain_task_draw(student_fn, label):
     """Grade ``student_fn(schedule) -> (t, eps)``: ``t`` an int in ``1..T``, ``eps`` a ``(6,)`` tensor.
 

@@ -1,4 +1,4 @@
-"""The graders of notebooks 00 and 07 accept from-scratch answers, refuse the library's own
+"""The graders of notebooks 00 and 08 accept from-scratch answers, refuse the library's own
 functions and reject wrong ones."""
 
 import numpy as np
@@ -8,7 +8,7 @@ from grading_helpers import _refuses, _rejects
 from minireg import frames, lie
 from minireg.data import bop
 from minireg.data.pairs import backproject, gt_box_crop
-from minireg.exercises import ex00_setup, ex07_bop
+from minireg.exercises import ex00_setup, ex08_bop
 from minireg.frames import cam_T_m2c_to_H0
 
 # --- 00 --------------------------------------------------------------------------------------
@@ -79,19 +79,19 @@ def _crop(points, cam_T_m2c, bounds, scale=1.0):
     return ((p_model - bounds.mean(0)).abs() <= scale * (bounds[1] - bounds[0])).all(-1)
 
 
-def test_ex07_refuses_the_library(capsys):
+def test_ex08_refuses_the_library(capsys):
     def via_library(p, T, b):  # the library returns the kept points: find them among the inputs
         kept = torch.from_numpy(gt_box_crop(p.numpy(), T.numpy(), b.numpy()))
         return (p[:, None] == kept[None]).all(-1).any(-1)
 
-    _refuses(ex07_bop.check_gt_box_crop, via_library, "minireg.data.pairs.gt_box_crop", capsys)
+    _refuses(ex08_bop.check_gt_box_crop, via_library, "minireg.data.pairs.gt_box_crop", capsys)
 
 
-def test_ex07_accepts_from_scratch_and_rejects_wrong(capsys):
-    """7.1 has no library function to refuse: minireg only back-projects."""
-    assert ex07_bop.check_project_points(_project)
-    assert ex07_bop.check_gt_box_crop(_crop)
-    assert ex07_bop.check_gt_box_crop(  # via minireg's inverse and transform_points
+def test_ex08_accepts_from_scratch_and_rejects_wrong(capsys):
+    """8.1 has no library function to refuse: minireg only back-projects."""
+    assert ex08_bop.check_project_points(_project)
+    assert ex08_bop.check_gt_box_crop(_crop)
+    assert ex08_bop.check_gt_box_crop(  # via minireg's inverse and transform_points
         lambda p, T, b: (lie.transform_points(lie.se3_inverse(T), p) - b.mean(0)).abs()
         .le(b[1] - b[0]).all(-1))
     capsys.readouterr()
@@ -104,9 +104,9 @@ def test_ex07_accepts_from_scratch_and_rejects_wrong(capsys):
         K[0, 0], K[1, 1] = K[1, 1].item(), K[0, 0].item()
         return _project(points, K)
 
-    _rejects(ex07_bop.check_project_points, swapped_uv, capsys)
-    _rejects(ex07_bop.check_project_points, swapped_focal, capsys)
-    _rejects(ex07_bop.check_project_points, lambda p, K: p[:, :2] @ K[:2, :2].T + K[:2, 2], capsys)
+    _rejects(ex08_bop.check_project_points, swapped_uv, capsys)
+    _rejects(ex08_bop.check_project_points, swapped_focal, capsys)
+    _rejects(ex08_bop.check_project_points, lambda p, K: p[:, :2] @ K[:2, :2].T + K[:2, 2], capsys)
 
     def not_inflated(p, T, b):
         return _crop(p, T, b, scale=0.5)
@@ -114,15 +114,15 @@ def test_ex07_accepts_from_scratch_and_rejects_wrong(capsys):
     def forward_pose(p, T, b):  # R p + t instead of R^T (p - t)
         return (lie.transform_points(T, p) - b.mean(0)).abs().le(b[1] - b[0]).all(-1)
 
-    assert "inverse pose" in _rejects(ex07_bop.check_gt_box_crop, not_inflated, capsys)
-    _rejects(ex07_bop.check_gt_box_crop, forward_pose, capsys)
-    _rejects(ex07_bop.check_gt_box_crop, lambda p, T, b: _crop(p, T, b).float(), capsys)
+    assert "inverse pose" in _rejects(ex08_bop.check_gt_box_crop, not_inflated, capsys)
+    _rejects(ex08_bop.check_gt_box_crop, forward_pose, capsys)
+    _rejects(ex08_bop.check_gt_box_crop, lambda p, T, b: _crop(p, T, b).float(), capsys)
 
 
-def test_ex07_reference_matches_backproject_round_trip():
+def test_ex08_reference_matches_backproject_round_trip():
     rng = np.random.default_rng(0)
     depth, mask = rng.uniform(300, 900, (20, 30)), rng.random((20, 30)) < 0.5
-    K = np.array(ex07_bop.K_TUDL)
+    K = np.array(ex08_bop.K_TUDL)
     uv = _project(torch.from_numpy(backproject(depth, mask, K)), torch.from_numpy(K))
     v, u = np.nonzero(mask)
     np.testing.assert_allclose(uv.numpy(), np.stack([u, v], 1), atol=1e-9)

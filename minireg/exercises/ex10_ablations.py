@@ -1,7 +1,7 @@
-"""Graders for notebook 09 (ablations: schedules, T, inference, reverse steps).
+"""Graders for notebook 10 (ablations: schedules, T, inference, reverse steps).
 
-* 9.1 :func:`check_respaced_betas`: the ``betas`` of a schedule respaced to fewer steps.
-* 9.2 :func:`check_step_fractions`: how far along the way to ``H_0`` the deterministic reverse
+* 10.1 :func:`check_respaced_betas`: the ``betas`` of a schedule respaced to fewer steps.
+* 10.2 :func:`check_step_fractions`: how far along the way to ``H_0`` the deterministic reverse
   process is after each step when the surrogate is perfect.
 """
 
@@ -23,7 +23,7 @@ _RESPACE_CASES = ((cosine_schedule(200), 5), (cosine_schedule(200), 3), (linear_
                   (linear_schedule(50), 5), (cosine_schedule(50), 3), (cosine_schedule(10), 10))
 
 
-@grader("9.1 respaced_betas", forbid=("minireg.schedules.NoiseSchedule.respace",))
+@grader("10.1 respaced_betas", forbid=("minireg.schedules.NoiseSchedule.respace",))
 def check_respaced_betas(student_fn, label):
     """Grade ``student_fn(alphas_cumprod (T + 1,), steps) -> betas (steps + 1,)``, float64.
 
@@ -57,7 +57,7 @@ def _oracle_fractions(schedule):
     return s
 
 
-@grader("9.2 step_fractions", forbid=_REVERSE)
+@grader("10.2 step_fractions", forbid=_REVERSE)
 def check_step_fractions(student_fn, label):
     """Grade ``student_fn(schedule) -> s (T + 1,)``: ``H_t = Exp(s_t Log H_0)`` along Alg. 2.
 
