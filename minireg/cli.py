@@ -50,7 +50,7 @@ def cmd_train(args):
     diffusion = DiffusionConfig(schedule=args.schedule, T=args.T, gamma=args.gamma,
                                 gamma_trans=args.gamma_trans, gamma_rot=args.gamma_rot,
                                 inference_steps=args.inference_steps)
-    config = TrainConfig(model=args.model, mode=args.mode, epochs=args.epochs,
+    config = TrainConfig(surrogate=args.surrogate, mode=args.mode, epochs=args.epochs,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                          diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes,
                          share_models=args.share_models,
@@ -65,7 +65,7 @@ def cmd_train(args):
 
     dataset = PairDataset(samples, n_source=args.n_source, n_model=args.n_model,
                           augment=None if args.no_augment else Augment(), seed=args.seed)
-    print(f"training {args.model} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
+    print(f"training {args.surrogate} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
     net, log = train(config, dataset, out_dir=args.out, resume=args.resume)
     if args.export:
         _export(args, net, config, log, samples, split)

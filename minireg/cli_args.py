@@ -14,6 +14,8 @@ import json
 import math
 from pathlib import Path
 
+from .nets import SURROGATE_NAMES
+
 #: ``train --data NAME``: the project's renders of a dataset's objects (no download needed).
 RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
 
@@ -105,7 +107,7 @@ def _check_net_kwargs(parser, model, net_kwargs):
         build_surrogate(model, **net_kwargs)
     except (TypeError, ValueError, RuntimeError) as e:
         known = ", ".join(inspect.signature(SURROGATES[model]).parameters)
-        parser.error(f"argument --net-kwargs: not valid for --model {model} ({e}); "
+        parser.error(f"argument --net-kwargs: not valid for --surrogate {model} ({e}); "
                      f"its arguments: {known}")
 
 
@@ -141,10 +143,10 @@ def _check_train(parser, args):
     _check_points(parser, args)
     from .nets import surrogate_class
 
-    if args.match_weight and not surrogate_class(args.model).returns_matches:
-        parser.error(f"argument --match-weight: {args.model} returns no soft correspondences")
+    if args.match_weight and not surrogate_class(args.surrogate).returns_matches:
+        parser.error(f"argument --match-weight: {args.surrogate} returns no soft correspondences")
     if args.net_kwargs:
-        _check_net_kwargs(parser, args.model, args.net_kwargs)
+        _check_net_kwargs(parser, args.surrogate, args.net_kwargs)
     problem = _folder_problem(Path(args.out))
     if problem:
         parser.error(f"argument --out: {problem}")
@@ -222,7 +224,8 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train a surrogate (Alg. 1); see minireg.train")
-    t.add_argument("--model", choices=["dcp", "rpmnet"], default="dcp")
+    t.add_argument("--surrogate", "--model", dest="surrogate", choices=SURROGATE_NAMES,
+                   default="dcp", help="the network (--model: the same flag, as older cards spell it)")
     t.add_argument("--mode", choices=["plain", "diffaug", "diffusion"], default="diffusion")
     t.add_argument("--data", default="synth",
                    help="'synth' (minireg-synth), 'tudl-synth' / 'lmo-synth' (renders of the "

@@ -146,7 +146,7 @@ def checkpoint_card(name, net, config, log, data, points, machine, command):
         command: the command line that trained it.
     """
     return {
-        "name": name, "model": config.model, "mode": config.mode,
+        "name": name, "model": config.surrogate, "mode": config.mode,
         "parameters": sum(p.numel() for p in net.parameters()),
         "net_config": net.config(), "train_config": log["config"], "data": data,
         "points": points,  # an epoch cut by --max-minutes (or split by a resume) is not complete
@@ -164,7 +164,7 @@ def export_checkpoint(path, net, config, log, data, points, command):
 
     machine = f"{platform.machine()}, {log['threads']} torch threads, torch {log['torch']}"
     card = checkpoint_card(path.stem, net, config, log, data, points, machine, command)
-    save_checkpoint(path, net, config.model, config.diffusion, card)
+    save_checkpoint(path, net, config.surrogate, config.diffusion, card)
     return card
 
 

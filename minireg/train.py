@@ -36,7 +36,7 @@ MODES = ("plain", "diffaug", "diffusion")
 class TrainConfig:
     """Training settings; defaults are the paper's (Sec. 4.1) except where noted."""
 
-    model: str = "dcp"
+    surrogate: str = "dcp"  # the network's name (minireg.nets): "dcp" or "rpmnet"
     mode: str = "diffusion"
     epochs: int = 20
     batch_size: int = 32
@@ -63,8 +63,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.match_weight and not surrogate_class(self.model).returns_matches:
-            raise ValueError(f"match_weight needs soft correspondences, which {self.model!r} "
+        if self.match_weight and not surrogate_class(self.surrogate).returns_matches:
+            raise ValueError(f"match_weight needs soft correspondences, which {self.surrogate!r} "
                              f"does not return (its returns_matches is False)")
         if isinstance(self.diffusion, dict):
             object.__setattr__(self, "diffusion", DiffusionConfig(**self.diffusion))
@@ -132,7 +132,7 @@ def _checksum(net):
 
 
 def train(config, dataset, out_dir=None, resume=False, device=None, progress=True):
-    """Train ``config.model`` on ``dataset`` (a sequence of sample dicts or a ``Dataset`` of them).
+    """Train ``config.surrogate`` on ``dataset`` (a sequence of sample dicts or a ``Dataset`` of them).
 
     Writes ``out_dir/last.pt`` every epoch (network, optimiser, epoch, config) and ``out_dir/log.json``
     (loss and throughput per epoch, wall time, machine). With ``resume=True`` continues from
@@ -143,7 +143,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)))
     torch.manual_seed(config.seed)
-    net = build_surrogate(config.model, **config.net_kwargs).to(device)
+    net = build_surrogate(config.surrogate, **config.net_kwargs).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
     schedule = config.diffusion.train_schedule()
     out_dir = Path(out_dir) if out_dir else None
@@ -222,6 +222,12 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     return net, log
 
 
+def net_name(config_dict):
+    """The surrogate's name in a stored ``TrainConfig`` dict (runs before the field was called
+    ``surrogate`` stored it as ``model``)."""
+    return config_dict["surrogate"] if "surrogate" in config_dict else config_dict["model"]
+
+
 def _config_dict(config):
     d = asdict(config)
     d["diffusion"] = asdict(config.diffusion)
@@ -235,6 +241,7 @@ def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "noise_rng": noise_rng, "log": log, "net": log["config"]["model"], "net_config": net.config()}, tmp)
+                "batch": batch, "noise_rng": noise_rng, "log": log, "net": net_name(log["config"]),
+                "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))

@@ -20,8 +20,17 @@ def test_help_lists_the_commands():
 def test_train_flags_parse():
     args = build_parser().parse_args(["train", "--model", "rpmnet", "--mode", "plain", "--T", "50",
                                       "--schedule", "linear", "--gamma-rot", "0.05"])
-    assert (args.model, args.mode, args.T, args.schedule, args.gamma_rot) == \
+    assert (args.surrogate, args.mode, args.T, args.schedule, args.gamma_rot) == \
         ("rpmnet", "plain", 50, "linear", 0.05)
+    # --surrogate is the flag's name; --model, as the older cards' commands spell it, is the same
+    assert build_parser().parse_args(["train", "--surrogate", "rpmnet"]).surrogate == "rpmnet"
+
+
+def test_a_stored_config_names_its_surrogate_under_either_key():
+    from minireg.train import TrainConfig, _config_dict, net_name
+
+    assert net_name(_config_dict(TrainConfig(surrogate="rpmnet"))) == "rpmnet"
+    assert net_name({"model": "dcp", "mode": "plain"}) == "dcp"  # a log from before the rename
 
 
 def _rejected(argv, capsys):

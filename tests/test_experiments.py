@@ -79,7 +79,7 @@ def test_update_cards_writes_the_metrics_of_the_rows_that_ran(tmp_path, monkeypa
 
 def test_exported_checkpoint_loads_with_its_card(tmp_path):
     net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
-    config = TrainConfig(model="dcp", mode="diffusion", diffusion=DiffusionConfig(gamma_trans=0.02))
+    config = TrainConfig(surrogate="dcp", mode="diffusion", diffusion=DiffusionConfig(gamma_trans=0.02))
     log = {"config": {"epochs": 3}, "wall_s": 90.0, "threads": 1, "torch": torch.__version__,
            "epochs": [{"loss": 0.7, "pairs": 8, "complete": True},   # a resume inside epoch 2:
                       {"loss": 0.6, "pairs": 3, "complete": False},  # its first part, cut

@@ -55,12 +55,12 @@ def test_bad_mode_is_rejected():
 
 
 def test_train_logs_checkpoints_and_resumes(tmp_path):
-    cfg = TrainConfig(model="dcp", mode="diffusion", epochs=2, batch_size=4, net_kwargs=TINY_DCP)
+    cfg = TrainConfig(surrogate="dcp", mode="diffusion", epochs=2, batch_size=4, net_kwargs=TINY_DCP)
     _, log = train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
     assert len(log["epochs"]) == 2 and (tmp_path / "last.pt").exists()
     saved = json.loads((tmp_path / "log.json").read_text())
     assert saved["epochs"][-1]["epoch"] == 2 and saved["config"]["mode"] == "diffusion"
-    cfg3 = TrainConfig(model="dcp", mode="diffusion", epochs=3, batch_size=4, net_kwargs=TINY_DCP)
+    cfg3 = TrainConfig(surrogate="dcp", mode="diffusion", epochs=3, batch_size=4, net_kwargs=TINY_DCP)
     _, log3 = train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
     assert [e["epoch"] for e in log3["epochs"]] == [1, 2, 3]  # resumed, not restarted
 
@@ -121,7 +121,7 @@ class _CutAfter(list):
 
 
 def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
-    cfg = TrainConfig(model="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
                       checkpoint_minutes=1e-9)  # save after every batch
     whole, _ = train(cfg, _object_samples(8), progress=False, device="cpu")
     with pytest.raises(_Cut):  # cut in the second epoch's third batch (8 + 4 items done)
@@ -136,14 +136,14 @@ def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
 
 
 def test_overfit_one_batch_reduces_the_loss():
-    cfg = TrainConfig(model="dcp", mode="plain", epochs=80, batch_size=8, lr=3e-3, net_kwargs=TINY_DCP)
+    cfg = TrainConfig(surrogate="dcp", mode="plain", epochs=80, batch_size=8, lr=3e-3, net_kwargs=TINY_DCP)
     _, log = train(cfg, _samples(8, seed=1), progress=False, device="cpu")
     losses = [e["loss"] for e in log["epochs"]]
     assert min(losses[-5:]) < 0.5 * losses[0], losses[::10]
 
 
 def test_checkpoint_round_trip_and_mismatch(tmp_path):
-    cfg = TrainConfig(model="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
     net, _ = train(cfg, _samples(4), progress=False, device="cpu")
     path = tmp_path / "tiny.pt"
     save_checkpoint(path, net, "dcp", DiffusionConfig(), {"name": "tiny"})
@@ -185,7 +185,7 @@ WORKER = textwrap.dedent("""
     import torch
     from minireg.train import TrainConfig, train
     torch.set_num_threads(1)
-    cfg = TrainConfig(model="dcp", epochs=2, batch_size=4, net_kwargs={net_kwargs!r})
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs={net_kwargs!r})
     train(cfg, torch.load({samples!r}), out_dir={out!r}, progress=False, device="cpu")
 """)
 
@@ -214,10 +214,10 @@ def test_the_correspondence_loss_adds_to_eq13():
     for weight in (0.0, 0.5):
         torch.manual_seed(0)
         net = build_surrogate("dcp", **TINY_DCP).train()
-        cfg = TrainConfig(model="dcp", net_kwargs=TINY_DCP, match_weight=weight, match_radius=0.05)
+        cfg = TrainConfig(surrogate="dcp", net_kwargs=TINY_DCP, match_weight=weight, match_radius=0.05)
         losses.append(_loss(net, net, batch, batch["source"], batch["H0"], cfg, share=True))
     assert losses[1] > losses[0] > 0  # the cross-entropy of an untrained net is positive
-    cfg = TrainConfig(model="dcp", epochs=1, batch_size=2, net_kwargs=TINY_DCP, match_weight=0.5)
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=2, net_kwargs=TINY_DCP, match_weight=0.5)
     _, log = train(cfg, _object_samples(4), progress=False, device="cpu")
     assert math.isfinite(log["epochs"][0]["loss"])
 
@@ -238,10 +238,10 @@ def test_the_correspondence_loss_matches_against_the_model_points_the_net_saw():
 
 
 def test_match_weight_needs_a_surrogate_that_returns_matches(monkeypatch):
-    TrainConfig(model="rpmnet", match_weight=0.1)  # RPMNet returns its affinities too
+    TrainConfig(surrogate="rpmnet", match_weight=0.1)  # RPMNet returns its affinities too
     monkeypatch.setattr(RPMNet, "returns_matches", False)
     with pytest.raises(ValueError, match="'rpmnet' does not return"):
-        TrainConfig(model="rpmnet", match_weight=0.1)
+        TrainConfig(surrogate="rpmnet", match_weight=0.1)
 
 
 def test_rpmnet_returns_normalised_log_matches_and_trains_with_them():
@@ -253,14 +253,14 @@ def test_rpmnet_returns_normalised_log_matches_and_trains_with_them():
     torch.testing.assert_close(H2, H)  # asking for the matches changes nothing else
     assert log_matches.shape == (4, 64, 64)
     torch.testing.assert_close(log_matches.logsumexp(-1), torch.zeros(4, 64))
-    cfg = TrainConfig(model="rpmnet", epochs=1, batch_size=2, match_weight=0.5,
+    cfg = TrainConfig(surrogate="rpmnet", epochs=1, batch_size=2, match_weight=0.5,
                       net_kwargs={"k": 8, "feat_dim": 8, "annealing_channels": [8, 16]})
     _, log = train(cfg, _object_samples(4), progress=False, device="cpu")
     assert math.isfinite(log["epochs"][0]["loss"])
 
 
 def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):
-    cfg = TrainConfig(model="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
                       max_minutes=1e-9)  # stops after the first batch
     train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)

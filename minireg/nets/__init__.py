@@ -12,6 +12,8 @@ import importlib
 
 #: name -> (module, class) of every surrogate; a new surrogate is one line here.
 _SURROGATES = {"dcp": ("minireg.nets.dcp", "DCP"), "rpmnet": ("minireg.nets.rpmnet", "RPMNet")}
+#: the names ``build_surrogate`` and ``minireg train --surrogate`` accept (no network imported)
+SURROGATE_NAMES = tuple(_SURROGATES)
 
 
 def _surrogate_class(key):
@@ -45,4 +47,4 @@ def __getattr__(name):
     raise AttributeError(f"module 'minireg.nets' has no attribute {name!r}")
 
 
-__all__ = ["DCP", "SURROGATES", "RPMNet", "build_surrogate", "surrogate_class"]
+__all__ = ["DCP", "SURROGATES", "SURROGATE_NAMES", "RPMNet", "build_surrogate", "surrogate_class"]

@@ -49,7 +49,7 @@ def bench(name, kwargs, share, args):
     g = torch.Generator().manual_seed(0)
     net = build_surrogate(name, **kwargs).train().to(args.device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    config = TrainConfig(model=name, net_kwargs=kwargs, share_models=share)
+    config = TrainConfig(surrogate=name, net_kwargs=kwargs, share_models=share)
     schedule = DiffusionConfig().train_schedule()
     batch = {k: v.to(args.device) for k, v in
              _batch(args.batch, args.n_source, args.n_model, args.objects, g).items()}
