@@ -3,12 +3,13 @@ functions and reject wrong ones."""
 
 import numpy as np
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg import frames, lie
 from minireg.data import bop
 from minireg.data.pairs import backproject, gt_box_crop
 from minireg.exercises import ex00_setup, ex08_bop
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.frames import cam_T_m2c_to_H0
 
 # --- 00 --------------------------------------------------------------------------------------

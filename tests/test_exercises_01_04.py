@@ -7,7 +7,6 @@ import types
 
 import pytest
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg import ddpm, diffusion, lie, losses, metrics
 from minireg.exercises import (
@@ -21,6 +20,8 @@ from minireg.exercises import (
     ex04_reverse,
     grader,
 )
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.schedules import NoiseSchedule
 
 # --- the framework ---------------------------------------------------------------------------

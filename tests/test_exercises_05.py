@@ -2,9 +2,10 @@
 rejects wrong ones."""
 
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg.exercises import ex05_dcp
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.nets import common
 from minireg.nets.dcp import EdgeConv
 

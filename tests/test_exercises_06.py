@@ -4,9 +4,10 @@ reject wrong ones."""
 import math
 
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg.exercises import ex06_rpmnet
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.nets import common
 
 

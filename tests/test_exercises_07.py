@@ -2,10 +2,11 @@
 reject wrong ones."""
 
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg import diffusion, lie
 from minireg.exercises import ex07_training
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.schedules import cosine_schedule
 from minireg.train import TrainConfig, training_inputs
 

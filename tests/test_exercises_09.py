@@ -6,10 +6,11 @@ import math
 
 import pytest
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg import lie
 from minireg.exercises import ex09_eval
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.metrics import add_error, map_at, map_per_object, pose_errors
 
 

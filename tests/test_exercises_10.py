@@ -4,10 +4,11 @@ reject wrong ones."""
 import itertools
 
 import torch
-from grading_helpers import _refuses, _rejects
 
 from minireg import diffusion, lie
 from minireg.exercises import ex10_ablations
+from minireg.exercises.selftest import refuses as _refuses
+from minireg.exercises.selftest import rejects as _rejects
 from minireg.schedules import NoiseSchedule, cosine_schedule, linear_schedule
 
 

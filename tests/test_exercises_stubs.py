@@ -5,9 +5,9 @@ import inspect
 import pkgutil
 
 import pytest
-from grading_helpers import _stub
 
 import minireg.exercises
+from minireg.exercises.selftest import stub as _stub
 
 GRADERS = [
     getattr(module, name)
