@@ -123,7 +123,7 @@ def _coefficients(theta2):
     A = _blend(tiny, _poly(t2, 1, -1 / 6, 1 / 120), torch.sin(theta) / theta)
     sinc_half = _blend(tiny, _poly(t2, 1, -1 / 24, 1 / 1920), torch.sin(half) / half)
     B = sinc_half * sinc_half * _c(0.5, theta)  # 2 sin^2(t/2) / t^2: no cancellation
-    C = _blend(small, _poly(s2, 1 / 6, -1 / 120, 1 / 5040, -1 / 362880),
+    C = _blend(small, _poly(s2, 1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800),
                (_c(1.0, A) - A) / (theta2 + small))  # (1 - A) / t^2 = (t - sin t) / t^3
     return A, B, C
 
@@ -287,7 +287,7 @@ def se3_log(H):
     """Inverse of :func:`se3_exp`: ``rho = V^-1 t`` with ``V^-1 = I - K / 2 + D K^2``.
 
     ``D = (1 - (theta / 2) cot(theta / 2)) / theta^2``, with the series
-    ``1/12 + theta^2/720 + theta^4/30240`` below 0.3 rad; ``(theta / 2) cot(theta / 2)`` is read
+    ``1/12 + theta^2/720 + theta^4/30240 + ...`` (five terms) below 0.3 rad; ``(theta / 2) cot(theta / 2)`` is read
     off the quaternion of ``R`` as ``(theta / 2) w / |v|`` (no trigonometry).
 
     Args:
@@ -303,7 +303,7 @@ def se3_log(H):
     theta2 = x * x + y * y + z * z
     small = (theta2 < _c(_SMALL**2, theta2)).to(theta2.dtype)
     t2 = theta2 * small  # series argument, zero where unused
-    D = _blend(small, _poly(t2, 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600),  # theta/2 = factor |v|/2
+    D = _blend(small, _poly(t2, 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160),  # theta/2 = factor |v|/2
                torch.sub(_c(1.0, w), factor * w, alpha=0.5) / (theta2 + small))
     c1 = _cross(x, y, z, tx, ty, tz)  # phi x t
     c2 = _cross(x, y, z, *c1)  # phi x (phi x t)
