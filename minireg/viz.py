@@ -1,4 +1,4 @@
-"""Plotting helpers for the course notebooks (matplotlib, plus a static meshcat scene).
+"""Plotting helpers for the course notebooks (matplotlib; meshcat scenes from ``minireg.scene``).
 
 Every ``plot_*`` helper takes an optional ``ax`` (or ``axes``) to draw on and returns what it drew
 on, so notebooks can compose small figures; :func:`show` displays a figure inline and closes it.
@@ -6,32 +6,32 @@ Inputs may be torch tensors or numpy arrays; poses are ``(..., 4, 4)`` transform
 ``[[R, t], [0, 1]]``, rotations are drawn as axis-angle vectors ``Log(R)`` (radians) and
 translations in metres.
 
-:func:`meshcat_html` builds a three.js scene with ``meshcat.Visualizer()`` and returns its
-self-contained HTML (~0.9 MB: the viewer ships inside it). The visualizer spawns a zmq server
-process that would outlive the kernel; the helper always stops it, even when building the scene
-fails. The scene opens framed on the clouds: :func:`camera_placement` aims meshcat's camera at
-their centre from a distance that fits them in its field of view (meshcat's default camera sits
-metres away, which leaves a 15 cm object a few pixels wide). :func:`show_html` embeds the page in
-an ``<iframe srcdoc=...>``, which works on rendered (static) notebook pages, unlike meshcat's live
-viewer.
+The static meshcat scenes (:func:`meshcat_html`, :func:`meshcat_trajectory_html`,
+:func:`show_html`, :func:`camera_placement`) live in :mod:`minireg.scene` and are re-exported here.
 """
-
-import contextlib
-import io
-import os
-import signal
-import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
 from .lie import so3_log
+from .scene import (
+    MESHCAT_FOV_DEG,
+    MESHCAT_PALETTE,
+    MODEL_COLOR,
+    SOURCE_COLOR,
+    _np,
+    camera_placement,
+    meshcat_html,
+    meshcat_trajectory_html,
+    show_html,
+)
 
-MODEL_COLOR = (0.6, 0.6, 0.6)
-SOURCE_COLOR = (0.85, 0.2, 0.15)
-MESHCAT_PALETTE = (SOURCE_COLOR, (0.15, 0.45, 0.85), (0.2, 0.65, 0.3), (0.9, 0.6, 0.1))
-MESHCAT_FOV_DEG = 75.0   # vertical field of view of meshcat's default PerspectiveCamera (near 1 cm)
+__all__ = [  # this module's names and the re-exported ones of .scene
+    "MESHCAT_FOV_DEG", "MESHCAT_PALETTE", "MODEL_COLOR", "SOURCE_COLOR", "camera_placement",
+    "equal_axes", "meshcat_html", "meshcat_trajectory_html", "plot_alignment",
+    "plot_alignment_steps", "plot_curves", "plot_error_vs_step", "plot_frames", "plot_pose_cloud",
+    "pose_coordinates", "setup", "show", "show_html"]
 
 
 def setup(dpi=100, fontsize=8):
@@ -53,15 +53,6 @@ def show(fig):
     if get_ipython is not None and get_ipython() is not None:
         display(fig)
     plt.close(fig)
-
-
-def _np(x, name, shape=None):
-    arr = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
-    if shape is not None and (arr.ndim != len(shape) or any(
-            want is not None and got != want for got, want in zip(arr.shape, shape))):
-        want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
-        raise ValueError(f"'{name}' must have shape {want}, got {arr.shape}")
-    return arr
 
 
 def pose_coordinates(H):
@@ -99,7 +90,7 @@ def _scatter3(ax, pts, **kw):
 
 
 def plot_pose_cloud(H, axes=None, color=None, label=None, s=4, alpha=0.6, title=None,
-                    limits=None):
+                    limits=None, centre=None):
     """Scatter a set of poses: rotation vectors (left, radians) and translations (right, metres).
 
     Call it several times with the same ``axes`` to overlay clouds (e.g. several diffusion times);
@@ -111,9 +102,15 @@ def plot_pose_cloud(H, axes=None, color=None, label=None, s=4, alpha=0.6, title=
         color, label, s, alpha: passed to ``scatter``.
         title: figure title (suptitle).
         limits: optional ``(rot_half_width, trans_half_width)``: fixed cubes centred on 0 instead.
+        centre: optional ``(4, 4)`` pose: with ``limits``, the cubes are centred on its rotation
+            vector and translation instead of 0 (e.g. to compare spreads around moving means).
     Returns:
         the two axes.
     """
+    if centre is not None and limits is None:
+        raise ValueError("'centre' places the fixed cubes of 'limits': give 'limits' too")
+    middles = np.zeros((2, 3)) if centre is None else np.concatenate(
+        pose_coordinates(_np(centre, "centre", (4, 4))))
     rot, trans = pose_coordinates(H)
     if axes is None:
         fig = plt.figure(figsize=(6, 3))
@@ -123,10 +120,10 @@ def plot_pose_cloud(H, axes=None, color=None, label=None, s=4, alpha=0.6, title=
         ax.minireg_points = np.concatenate([getattr(ax, "minireg_points", np.zeros((0, 3))), pts])
         equal_axes(ax, ax.minireg_points)
         ax.set_title(name)
-        ax.tick_params(labelsize=6, pad=0)
+        ax.tick_params(labelsize=8, pad=0)
     if limits is not None:
-        for ax, half in zip(axes, limits):
-            equal_axes(ax, np.array([[-half] * 3, [half] * 3]), pad=0)
+        for ax, half, middle in zip(axes, limits, middles):
+            equal_axes(ax, middle + np.array([[-half] * 3, [half] * 3]), pad=0)
     if title:
         axes[0].figure.suptitle(title)
     return axes
@@ -151,10 +148,10 @@ def plot_frames(H, ax=None, scale=0.05, lw=1.5, alpha=1.0, labels=None):
             e = o + scale * h[:3, k]
             ax.plot([o[0], e[0]], [o[1], e[1]], [o[2], e[2]], color=c, lw=lw, alpha=alpha)
         if labels is not None:
-            ax.text(*o, labels[i], fontsize=6)
+            ax.text(*o, labels[i], fontsize=8)
     ends = np.concatenate([H[:, :3, 3], H[:, :3, 3] + scale, H[:, :3, 3] - scale])
     equal_axes(ax, ends)
-    ax.tick_params(labelsize=6, pad=0)
+    ax.tick_params(labelsize=8, pad=0)
     return ax
 
 
@@ -243,157 +240,3 @@ def plot_error_vs_step(errors, ax=None, ylabel="error", logy=True, title=None):
                      title=title, marker="o")
     ax.set_xticks(steps)
     return ax
-
-
-def _stop_server(window):
-    """Close meshcat's zmq socket and kill its server process group, then reap it."""
-    socket = getattr(window, "zmq_socket", None)
-    if socket is not None:
-        socket.close(linger=0)
-    proc = getattr(window, "server_proc", None)
-    if proc is None:
-        return
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)  # meshcat starts it in its own session
-        except (AttributeError, ProcessLookupError, PermissionError):
-            proc.kill()
-    proc.wait(timeout=10)
-    for pipe in (proc.stdout, proc.stderr):
-        if pipe is not None:
-            pipe.close()
-
-
-def camera_placement(points, elev=20, azim=-60, margin=1.15, min_distance=0.02):
-    """Where meshcat's camera must sit to frame ``points``, seen like :func:`plot_alignment`.
-
-    meshcat's camera orbits the origin of ``/Cameras/default``; the camera object
-    ``/Cameras/default/rotated/<object>`` sits at its ``position`` property, an offset written in
-    the ``rotated`` frame, which turns meshcat's z-up world into three.js' y-up
-    (world ``(x, y, z)`` is rotated ``(x, z, -y)``). The orbit centre is the centre of the points'
-    bounding box; the offset points along ``elev`` / ``azim`` (matplotlib's convention) and is the
-    shortest one that puts every point inside the cone of half-angle ``atan(tan(fov / 2) / margin)``
-    around the view axis (the vertical field of view bounds it; a page wider than tall shows more).
-
-    Args:
-        points: ``(N, 3)`` points, metres, world (z-up) frame; ``N >= 1``, all finite.
-        elev, azim: viewing direction from the centre, degrees (``elev`` above the xy plane,
-            ``azim`` from +x towards +y).
-        margin: ``> 0``; above 1 it leaves room around the object (1.15: it spans ~87 % of the
-            field of view).
-        min_distance: ``> 0``, metres: the camera stays at least this far in front of every point
-            (meshcat's near clipping plane is at 1 cm).
-    Returns:
-        ``(target, offset)``: two ``(3,)`` float64 arrays, metres: the translation of
-        ``/Cameras/default`` (world frame) and the camera's ``position`` (rotated, y-up frame).
-    """
-    pts = _np(points, "points", (None, 3)).astype(np.float64)
-    if not (margin > 0 and min_distance > 0):
-        raise ValueError(f"'margin' and 'min_distance' must be > 0, "
-                         f"got {margin} and {min_distance}")
-    if len(pts) == 0 or not np.isfinite(pts).all():
-        raise ValueError(f"'points' must be a non-empty set of finite points, got {len(pts)} points"
-                         f" of which {int((~np.isfinite(pts).all(1)).sum())} are not finite")
-    target = (pts.min(0) + pts.max(0)) / 2
-    el, az = np.radians(elev), np.radians(azim)
-    view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # world, z-up
-    along = (pts - target) @ view                                  # towards the camera
-    across = np.linalg.norm(pts - target - along[:, None] * view, axis=1)
-    tan_half = np.tan(np.radians(MESHCAT_FOV_DEG) / 2) / margin
-    distance = max((along + across / tan_half).max(), along.max() + min_distance)
-    offset = distance * np.array([view[0], view[2], -view[1]])                  # rotated, y-up
-    return target, offset
-
-
-def _frame_camera(vis, target, offset):
-    """Send meshcat the two commands that place its camera (see :func:`camera_placement`)."""
-    pose = np.eye(4)
-    pose[:3, 3] = target
-    vis["/Cameras/default"].set_transform(pose)
-    vis["/Cameras/default/rotated/<object>"].set_property("position", offset.tolist())
-
-
-def _colors(clouds, colors):
-    """One ``(r, g, b)`` per cloud: those given, grey for ``"model"``, then unused palette ones."""
-    given = {}
-    for name, rgb in (colors or {}).items():
-        if name not in clouds:
-            raise ValueError(f"colors given for a cloud that does not exist: '{name}'; "
-                             f"the clouds are {list(clouds)}")
-        rgb = np.asarray(rgb, dtype=np.float64)
-        if rgb.shape != (3,) or not ((rgb >= 0) & (rgb <= 1)).all():
-            raise ValueError(f"the colour of cloud '{name}' must be 3 numbers in [0, 1], got {rgb}")
-        given[name] = tuple(rgb.tolist())
-    free = [c for c in MESHCAT_PALETTE if c not in given.values()] or list(MESHCAT_PALETTE)
-    out, n_default = {}, 0
-    for name in clouds:
-        if name in given:
-            out[name] = given[name]
-        elif name == "model":
-            out[name] = MODEL_COLOR
-        else:
-            out[name], n_default = free[n_default % len(free)], n_default + 1
-    return out
-
-
-def _cloud_arrays(clouds):
-    """The clouds of :func:`meshcat_html` as finite ``(N, 3)`` float32 arrays, not all empty."""
-    arrays = {}
-    for name, pts in clouds.items():
-        arrays[name] = _np(pts, name, (None, 3)).astype(np.float32)
-        if not np.isfinite(arrays[name]).all():
-            raise ValueError(f"cloud '{name}' has points that are not finite (NaN or inf)")
-    if not any(len(a) for a in arrays.values()):
-        raise ValueError(f"every cloud is empty ({list(clouds)}): there is nothing to show")
-    return arrays
-
-
-def meshcat_html(clouds, colors=None, point_size=0.004):
-    """A static meshcat scene of named point clouds, as one self-contained HTML page.
-
-    Starts ``meshcat.Visualizer()`` (its URL message is swallowed), adds each cloud, places the
-    camera on all of them (:func:`camera_placement`), asks the server for ``static_html()`` and
-    always stops the server process. Never calls ``get_image()`` or ``wait()``, which block without
-    a browser.
-
-    Args:
-        clouds: ``{name: (N, 3)}`` finite points in metres (tensors or arrays), not all empty.
-        colors: optional ``{name: (r, g, b)}`` in ``[0, 1]`` for some of the clouds. A cloud
-            named ``"model"`` is grey by default; the others take, in order, the colours of
-            ``MESHCAT_PALETTE`` (red first) that ``colors`` does not use.
-        point_size: rendered point size, metres.
-    Returns:
-        the HTML page as a string.
-    Raises:
-        ValueError: naming a cloud of the wrong shape or with non-finite points, a colour that
-            is not 3 numbers in ``[0, 1]`` or is given for a cloud that does not exist, or when
-            every cloud is empty (all before any server starts).
-    """
-    with warnings.catch_warnings():  # meshcat 0.3.2 imports a deprecated zmq module
-        warnings.simplefilter("ignore", DeprecationWarning)
-        import meshcat
-        import meshcat.geometry as mg
-
-    arrays, colors = _cloud_arrays(clouds), _colors(clouds, colors)
-    target, offset = camera_placement(np.concatenate(list(arrays.values())))
-    with contextlib.redirect_stdout(io.StringIO()):
-        vis = meshcat.Visualizer()
-    try:
-        for name, pts in arrays.items():
-            rgb = np.broadcast_to(np.asarray(colors[name], np.float32)[:, None], pts.T.shape)
-            vis[name].set_object(mg.PointCloud(position=pts.T, color=np.ascontiguousarray(rgb),
-                                               size=point_size))
-        _frame_camera(vis, target, offset)
-        return vis.static_html()
-    finally:
-        _stop_server(vis.window)
-
-
-def show_html(html, height=360):
-    """Display an HTML page (e.g. from :func:`meshcat_html`) inline in an ``<iframe srcdoc=...>``."""
-    from IPython.display import HTML, display
-
-    srcdoc = html.replace("&", "&amp;").replace('"', "&quot;")  # all an attribute value needs
-    frame = (f'<div><iframe srcdoc="{srcdoc}" '
-             f'style="width: 100%; height: {int(height)}px; border: none"></iframe></div>')
-    display(HTML(frame))

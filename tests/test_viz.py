@@ -220,3 +220,101 @@ def test_meshcat_default_colours_skip_the_model_and_the_colours_given(monkeypatc
     viz.meshcat_html({"a": pts, "b": pts, "c": pts}, colors={"a": viz.SOURCE_COLOR})
     np.testing.assert_allclose(drawn, [viz.SOURCE_COLOR, *viz.MESHCAT_PALETTE[1:3]], atol=1e-6)
     assert _meshcat_children() == []
+
+
+def _quaternion_xyzw_to_matrix(q):
+    """Rotation matrix of a unit quaternion given as three.js orders it, ``(x, y, z, w)``."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _trajectory_inputs(k=4):
+    from minireg import lie
+
+    g = torch.Generator().manual_seed(7)
+    model = 0.04 * torch.randn(80, 3, generator=g, dtype=torch.float64)
+    xi = torch.tensor([[0.06, -0.04, 0.05, 1.9, -1.1, 1.4]], dtype=torch.float64)  # 150 degrees
+    poses = lie.se3_exp(torch.linspace(0, 1, k, dtype=torch.float64)[:, None] * xi)  # I ... H_0
+    source = lie.transform_points(lie.se3_inverse(poses[-1]), model)
+    return source, model, poses
+
+
+def test_meshcat_trajectory_html_animates_the_source_along_the_poses():
+    source, model, poses = _trajectory_inputs(k=4)
+    page = viz.meshcat_trajectory_html(source, model, poses, seconds_per_pose=0.5, loop=False)
+    commands = _page_commands(page)
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    assert anim["options"] == {"play": True, "repetitions": 1}
+    (clip,) = anim["animations"]
+    assert clip["path"] == "/meshcat/source" and clip["clip"]["fps"] == pytest.approx(2.0)
+    tracks = {t["name"]: t["keys"] for t in clip["clip"]["tracks"]}
+    assert sorted(tracks) == [".position", ".quaternion"]
+    assert [k["time"] for k in tracks[".position"]] == [0, 1, 2, 3]   # frames, at 2 per second
+    H = poses.numpy()
+    np.testing.assert_allclose([k["value"] for k in tracks[".position"]], H[:, :3, 3], atol=1e-12)
+    drawn = np.stack([_quaternion_xyzw_to_matrix(k["value"]) for k in tracks[".quaternion"]])
+    np.testing.assert_allclose(drawn, H[:, :3, :3], atol=1e-9)
+    (start,) = [c for c in commands if c["type"] == "set_transform" and c["path"] == "/meshcat/source"]
+    np.testing.assert_allclose(np.array(start["matrix"]).reshape(4, 4).T, H[0], atol=1e-6)
+    assert sorted(c["path"] for c in commands if c["type"] == "set_object") == [
+        "/meshcat/model", "/meshcat/source"]
+    moved = np.concatenate([source.numpy() @ h[:3, :3].T + h[:3, 3] for h in H])
+    target, _ = viz.camera_placement(np.concatenate([model.numpy(), moved]))  # every pose in view
+    (camera,) = [c for c in commands
+                 if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
+    np.testing.assert_allclose(np.array(camera["matrix"]).reshape(4, 4).T[:3, 3], target, atol=1e-6)
+    assert _meshcat_children() == []
+
+
+def test_meshcat_trajectory_html_loops_holding_the_last_pose():
+    source, model, poses = _trajectory_inputs(k=3)
+    page = viz.meshcat_trajectory_html(source.float(), model.numpy(), poses.float())
+    (anim,) = [c for c in _page_commands(page) if c["type"] == "set_animation"]
+    assert anim["options"]["repetitions"] == float("inf")
+    (clip,) = anim["animations"]
+    keys = {t["name"]: t["keys"] for t in clip["clip"]["tracks"]}[".position"]
+    assert len(keys) == 4 and keys[-1]["value"] == keys[-2]["value"]   # 3 poses + the hold
+    assert _meshcat_children() == []
+
+
+def test_meshcat_trajectory_html_rejects_bad_input_before_starting_a_server():
+    source, model, poses = _trajectory_inputs(k=3)
+    scaled = poses.clone()
+    scaled[1, :3, :3] *= 2
+    broken = poses.clone()
+    broken[2, 0, 3] = float("nan")
+    bad_source = source.clone()
+    bad_source[5, 1] = float("inf")
+    cases = [({"poses": poses[0]}, r"'poses' must have shape \(N, 4, 4\), got \(4, 4\)"),
+             ({"poses": poses[:1]}, "'poses' must hold at least 2 poses to animate, got 1"),
+             ({"poses": scaled}, "is not a rotation at flat batch index 1"),
+             ({"poses": broken}, "'poses' has non-finite entries"),
+             ({"source": torch.zeros(0, 3)}, "'source' is empty"),
+             ({"source": bad_source}, "cloud 'source' has points that are not finite"),
+             ({"model": model[:, :2]}, r"'model' must have shape \(N, 3\)"),
+             ({"seconds_per_pose": 0.0}, "'seconds_per_pose' must be > 0, got 0.0"),
+             ({"colors": {"target": (0, 0, 1)}}, "a cloud that does not exist: 'target'")]
+    for change, message in cases:
+        args = {"source": source, "model": model, "poses": poses, **change}
+        with pytest.raises(ValueError, match=message):
+            viz.meshcat_trajectory_html(**args)
+    assert _meshcat_children() == []
+
+
+def test_pose_cloud_limits_can_be_centred_on_a_pose(random_poses):
+    from minireg import lie
+
+    centre = lie.se3_exp(torch.tensor([[0.05, -0.02, 0.1, 0.3, 0.0, -0.4]]))[0]
+    axes = viz.plot_pose_cloud(random_poses(), limits=(0.2, 0.05), centre=centre)
+    rot, trans = viz.pose_coordinates(centre)
+    for ax, middle, half in zip(axes, (rot[0], trans[0]), (0.2, 0.05)):
+        lims = np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()])
+        np.testing.assert_allclose(lims.mean(1), middle, atol=1e-6)
+        np.testing.assert_allclose(lims[:, 1] - lims[:, 0], 2 * half, atol=1e-6)
+    with pytest.raises(ValueError, match="'centre' places the fixed cubes of 'limits'"):
+        viz.plot_pose_cloud(random_poses(), centre=centre)
+    with pytest.raises(ValueError, match=r"'centre' must have shape \(4, 4\)"):
+        viz.plot_pose_cloud(random_poses(), limits=(0.2, 0.05), centre=centre[None])
+    plt.close("all")

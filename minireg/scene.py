@@ -1,0 +1,284 @@
+"""Static meshcat scenes: named point clouds, or a source cloud moving along a pose trajectory.
+
+Each helper builds a three.js scene with ``meshcat.Visualizer()`` and returns its self-contained
+HTML (~0.9 MB: the viewer ships inside it). The visualizer spawns a zmq server process that would
+outlive the kernel; the helpers always stop it, even when building the scene fails. A scene opens
+framed on its clouds: :func:`camera_placement` aims meshcat's camera at their centre from a
+distance that fits them in its field of view (meshcat's default camera sits metres away, which
+leaves a 15 cm object a few pixels wide). :func:`meshcat_trajectory_html` adds a meshcat
+``Animation``: the page replays it on load, and meshcat's control panel (top right, "Animations")
+has play / pause / reset and a time slider. :func:`show_html` embeds a page in an
+``<iframe srcdoc=...>``, which works on rendered (static) notebook pages, unlike meshcat's live
+viewer. ``minireg.viz`` re-exports everything public here.
+"""
+
+import contextlib
+import io
+import os
+import signal
+import warnings
+
+import numpy as np
+import torch
+
+from .lie import check_se3
+
+MODEL_COLOR = (0.6, 0.6, 0.6)
+SOURCE_COLOR = (0.85, 0.2, 0.15)
+MESHCAT_PALETTE = (SOURCE_COLOR, (0.15, 0.45, 0.85), (0.2, 0.65, 0.3), (0.9, 0.6, 0.1))
+MESHCAT_FOV_DEG = 75.0   # vertical field of view of meshcat's default PerspectiveCamera (near 1 cm)
+
+
+def _np(x, name, shape=None):
+    """``x`` (tensor or array-like) as a numpy array; ``ValueError`` naming ``name`` if ``shape``
+    (a tuple, ``None`` entries free) does not match."""
+    arr = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+    if shape is not None and (arr.ndim != len(shape) or any(
+            want is not None and got != want for got, want in zip(arr.shape, shape))):
+        want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
+        raise ValueError(f"'{name}' must have shape {want}, got {arr.shape}")
+    return arr
+
+
+def _stop_server(window):
+    """Close meshcat's zmq socket and kill its server process group, then reap it."""
+    socket = getattr(window, "zmq_socket", None)
+    if socket is not None:
+        socket.close(linger=0)
+    proc = getattr(window, "server_proc", None)
+    if proc is None:
+        return
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # meshcat starts it in its own session
+        except (AttributeError, ProcessLookupError, PermissionError):
+            proc.kill()
+    proc.wait(timeout=10)
+    for pipe in (proc.stdout, proc.stderr):
+        if pipe is not None:
+            pipe.close()
+
+
+def camera_placement(points, elev=20, azim=-60, margin=1.15, min_distance=0.02):
+    """Where meshcat's camera must sit to frame ``points``, seen like ``viz.plot_alignment``.
+
+    meshcat's camera orbits the origin of ``/Cameras/default``; the camera object
+    ``/Cameras/default/rotated/<object>`` sits at its ``position`` property, an offset written in
+    the ``rotated`` frame, which turns meshcat's z-up world into three.js' y-up
+    (world ``(x, y, z)`` is rotated ``(x, z, -y)``). The orbit centre is the centre of the points'
+    bounding box; the offset points along ``elev`` / ``azim`` (matplotlib's convention) and is the
+    shortest one that puts every point inside the cone of half-angle ``atan(tan(fov / 2) / margin)``
+    around the view axis (the vertical field of view bounds it; a page wider than tall shows more).
+
+    Args:
+        points: ``(N, 3)`` points, metres, world (z-up) frame; ``N >= 1``, all finite.
+        elev, azim: viewing direction from the centre, degrees (``elev`` above the xy plane,
+            ``azim`` from +x towards +y).
+        margin: ``> 0``; above 1 it leaves room around the object (1.15: it spans ~87 % of the
+            field of view).
+        min_distance: ``> 0``, metres: the camera stays at least this far in front of every point
+            (meshcat's near clipping plane is at 1 cm).
+    Returns:
+        ``(target, offset)``: two ``(3,)`` float64 arrays, metres: the translation of
+        ``/Cameras/default`` (world frame) and the camera's ``position`` (rotated, y-up frame).
+    """
+    pts = _np(points, "points", (None, 3)).astype(np.float64)
+    if not (margin > 0 and min_distance > 0):
+        raise ValueError(f"'margin' and 'min_distance' must be > 0, "
+                         f"got {margin} and {min_distance}")
+    if len(pts) == 0 or not np.isfinite(pts).all():
+        raise ValueError(f"'points' must be a non-empty set of finite points, got {len(pts)} points"
+                         f" of which {int((~np.isfinite(pts).all(1)).sum())} are not finite")
+    target = (pts.min(0) + pts.max(0)) / 2
+    el, az = np.radians(elev), np.radians(azim)
+    view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # world, z-up
+    along = (pts - target) @ view                                  # towards the camera
+    across = np.linalg.norm(pts - target - along[:, None] * view, axis=1)
+    tan_half = np.tan(np.radians(MESHCAT_FOV_DEG) / 2) / margin
+    distance = max((along + across / tan_half).max(), along.max() + min_distance)
+    offset = distance * np.array([view[0], view[2], -view[1]])                  # rotated, y-up
+    return target, offset
+
+
+def _frame_camera(vis, target, offset):
+    """Send meshcat the two commands that place its camera (see :func:`camera_placement`)."""
+    pose = np.eye(4)
+    pose[:3, 3] = target
+    vis["/Cameras/default"].set_transform(pose)
+    vis["/Cameras/default/rotated/<object>"].set_property("position", offset.tolist())
+
+
+def _colors(clouds, colors):
+    """One ``(r, g, b)`` per cloud: those given, grey for ``"model"``, then unused palette ones."""
+    given = {}
+    for name, rgb in (colors or {}).items():
+        if name not in clouds:
+            raise ValueError(f"colors given for a cloud that does not exist: '{name}'; "
+                             f"the clouds are {list(clouds)}")
+        rgb = np.asarray(rgb, dtype=np.float64)
+        if rgb.shape != (3,) or not ((rgb >= 0) & (rgb <= 1)).all():
+            raise ValueError(f"the colour of cloud '{name}' must be 3 numbers in [0, 1], got {rgb}")
+        given[name] = tuple(rgb.tolist())
+    free = [c for c in MESHCAT_PALETTE if c not in given.values()] or list(MESHCAT_PALETTE)
+    out, n_default = {}, 0
+    for name in clouds:
+        if name in given:
+            out[name] = given[name]
+        elif name == "model":
+            out[name] = MODEL_COLOR
+        else:
+            out[name], n_default = free[n_default % len(free)], n_default + 1
+    return out
+
+
+def _cloud_arrays(clouds):
+    """The clouds of :func:`meshcat_html` as finite ``(N, 3)`` float32 arrays, not all empty."""
+    arrays = {}
+    for name, pts in clouds.items():
+        arrays[name] = _np(pts, name, (None, 3)).astype(np.float32)
+        if not np.isfinite(arrays[name]).all():
+            raise ValueError(f"cloud '{name}' has points that are not finite (NaN or inf)")
+    if not any(len(a) for a in arrays.values()):
+        raise ValueError(f"every cloud is empty ({list(clouds)}): there is nothing to show")
+    return arrays
+
+
+def _meshcat():
+    """The ``meshcat`` and ``meshcat.geometry`` modules (imported quietly, on first use)."""
+    with warnings.catch_warnings():  # meshcat 0.3.2 imports a deprecated zmq module
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
+        import meshcat.geometry as mg
+    return meshcat, mg
+
+
+@contextlib.contextmanager
+def _visualizer():
+    """A fresh ``meshcat.Visualizer()`` (its URL message swallowed) whose server always stops."""
+    meshcat, _ = _meshcat()
+    with contextlib.redirect_stdout(io.StringIO()):
+        vis = meshcat.Visualizer()
+    try:
+        yield vis
+    finally:
+        _stop_server(vis.window)
+
+
+def _add_clouds(vis, arrays, colors, point_size):
+    """``set_object`` one ``PointCloud`` per named ``(N, 3)`` array, in one colour each."""
+    _, mg = _meshcat()
+    for name, pts in arrays.items():
+        rgb = np.broadcast_to(np.asarray(colors[name], np.float32)[:, None], pts.T.shape)
+        vis[name].set_object(mg.PointCloud(position=pts.T, color=np.ascontiguousarray(rgb),
+                                           size=point_size))
+
+
+def meshcat_html(clouds, colors=None, point_size=0.004):
+    """A static meshcat scene of named point clouds, as one self-contained HTML page.
+
+    Starts ``meshcat.Visualizer()``, adds each cloud, places the camera on all of them
+    (:func:`camera_placement`), asks the server for ``static_html()`` and always stops the server
+    process. Never calls ``get_image()`` or ``wait()``, which block without a browser.
+
+    Args:
+        clouds: ``{name: (N, 3)}`` finite points in metres (tensors or arrays), not all empty.
+        colors: optional ``{name: (r, g, b)}`` in ``[0, 1]`` for some of the clouds. A cloud
+            named ``"model"`` is grey by default; the others take, in order, the colours of
+            ``MESHCAT_PALETTE`` (red first) that ``colors`` does not use.
+        point_size: rendered point size, metres.
+    Returns:
+        the HTML page as a string.
+    Raises:
+        ValueError: naming a cloud of the wrong shape or with non-finite points, a colour that
+            is not 3 numbers in ``[0, 1]`` or is given for a cloud that does not exist, or when
+            every cloud is empty (all before any server starts).
+    """
+    arrays, colors = _cloud_arrays(clouds), _colors(clouds, colors)
+    target, offset = camera_placement(np.concatenate(list(arrays.values())))
+    with _visualizer() as vis:
+        _add_clouds(vis, arrays, colors, point_size)
+        _frame_camera(vis, target, offset)
+        return vis.static_html()
+
+
+def _trajectory_poses(poses):
+    """``poses`` as a ``(K, 4, 4)`` float64 array of valid rigid transforms, ``K >= 2``."""
+    H = _np(poses, "poses", (None, 4, 4)).astype(np.float64)
+    if len(H) < 2:
+        raise ValueError(f"'poses' must hold at least 2 poses to animate, got {len(H)}")
+    check_se3(torch.from_numpy(H), name="poses")
+    return H
+
+
+def _source_at_poses(source, poses):
+    """``(K * N, 3)``: the ``(N, 3)`` source moved by every ``(K, 4, 4)`` pose."""
+    return (np.einsum("kij,nj->kni", poses[:, :3, :3], source) + poses[:, None, :3, 3]).reshape(-1, 3)
+
+
+def _trajectory_animation(vis, poses, seconds_per_pose, loop):
+    """A meshcat ``Animation`` of ``vis["source"]``: keyframe ``k`` at ``k * seconds_per_pose``
+    seconds; when looping, the last pose is held for one more step before the loop restarts."""
+    import meshcat.animation as ma
+
+    anim = ma.Animation(default_framerate=1.0 / seconds_per_pose)
+    for frame, H in enumerate(list(poses) + ([poses[-1]] if loop else [])):
+        anim.at_frame(vis, frame)["source"].set_transform(H)
+    return anim
+
+
+def meshcat_trajectory_html(source, model, poses, seconds_per_pose=0.5, loop=True, colors=None,
+                            point_size=0.004):
+    """A meshcat scene in which the source cloud moves along ``poses``, next to the model.
+
+    The model (``"model"``, grey) stays still; the source (``"source"``, red) is drawn at
+    ``/meshcat/source``, whose transform is animated: keyframe ``k`` is ``poses[k]`` at
+    ``k * seconds_per_pose`` seconds, and three.js interpolates in between (positions linearly,
+    rotations by slerp: not the screw motion of ``lie.se3_interpolate``, which coincides with it
+    only when the steps are small). The page starts at ``poses[0]`` and plays once on load, or
+    for ever when ``loop`` (holding the last pose one step before restarting); meshcat's
+    "Animations" panel has play / pause / reset and a time slider in seconds. The camera frames the
+    model and the source at every pose. The server always stops, as in :func:`meshcat_html`.
+
+    Args:
+        source: ``(N, 3)`` finite source points, metres, ``N >= 1``.
+        model: ``(M, 3)`` finite model points, metres (may be empty).
+        poses: ``(K, 4, 4)`` rigid transforms applied to the source (``T_model_from_source``
+            along e.g. a forward or reverse trajectory), ``K >= 2``.
+        seconds_per_pose: ``> 0``, the time between two keyframes.
+        loop: replay for ever (``True``) or once.
+        colors: optional ``{"model" | "source": (r, g, b)}`` in ``[0, 1]``.
+        point_size: rendered point size, metres.
+    Returns:
+        the HTML page as a string.
+    Raises:
+        ValueError: naming ``source``, ``model`` or ``poses`` when the shape is wrong, a point is
+            not finite, the source is empty, there are fewer than 2 poses or one is not a rigid
+            transform (its index named), or naming a bad colour or ``seconds_per_pose``; all
+            before any server starts.
+    """
+    clouds = {"model": model, "source": source}
+    arrays, colors = _cloud_arrays(clouds), _colors(clouds, colors)
+    if len(arrays["source"]) == 0:
+        raise ValueError("'source' is empty: there is nothing to move along the poses")
+    H = _trajectory_poses(poses)
+    if not seconds_per_pose > 0:
+        raise ValueError(f"'seconds_per_pose' must be > 0, got {seconds_per_pose}")
+    moved = _source_at_poses(arrays["source"].astype(np.float64), H)
+    target, offset = camera_placement(np.concatenate([arrays["model"], moved]))
+    with _visualizer() as vis:
+        _add_clouds(vis, arrays, colors, point_size)
+        vis["source"].set_transform(H[0])
+        _frame_camera(vis, target, offset)
+        vis.set_animation(_trajectory_animation(vis, H, seconds_per_pose, loop), play=True,
+                          repetitions=float("inf") if loop else 1)
+        return vis.static_html()
+
+
+def show_html(html, height=360):
+    """Display an HTML page (e.g. from :func:`meshcat_html`) inline in an ``<iframe srcdoc=...>``."""
+    from IPython.display import HTML, display
+
+    srcdoc = html.replace("&", "&amp;").replace('"', "&quot;")  # all an attribute value needs
+    frame = (f'<div><iframe srcdoc="{srcdoc}" '
+             f'style="width: 100%; height: {int(height)}px; border: none"></iframe></div>')
+    display(HTML(frame))
