@@ -158,6 +158,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         noise_state = state.get("noise_rng")
+        _log_restored_batches(log, start_epoch, start_batch, config.batch_size * world)
     wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None
@@ -220,6 +221,17 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
             _save_state(out_dir, net, opt, len(log["epochs"]), 0, log)
     return net, log
+
+
+def _log_restored_batches(log, epoch, batches, pairs_per_batch):
+    """A mid-epoch save that a stop did not log (a periodic save, then the process was killed):
+    its ``batches`` are in the weights, so the log gets an incomplete entry for them (no loss:
+    it was not kept). A stop's save (``--max-minutes``) logged its part of the epoch already."""
+    last = log["epochs"][-1] if log["epochs"] else None
+    if batches and not (last and last["epoch"] == epoch + 1 and not last["complete"]):
+        log["epochs"].append({"epoch": epoch + 1, "loss": None, "pairs": batches * pairs_per_batch,
+                              "seconds": None, "pairs_per_s": None, "complete": False,
+                              "restored": True})
 
 
 def net_name(config_dict):

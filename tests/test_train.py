@@ -131,7 +131,9 @@ def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
     assert (state["epoch"], state["batch"]) == (1, 2)
     resumed, log = train(cfg, _object_samples(8), out_dir=tmp_path, resume=True, progress=False,
                          device="cpu")
-    assert [e["epoch"] for e in log["epochs"]] == [1, 2]
+    # epoch 2's first two batches, trained before the cut, are logged as restored
+    assert [(e["epoch"], e["pairs"], e.get("restored", False)) for e in log["epochs"]] == \
+        [(1, 8, False), (2, 4, True), (2, 4, False)]
     torch.testing.assert_close(_weights(resumed), _weights(whole), atol=1e-6, rtol=0)
 
 
@@ -265,3 +267,23 @@ def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):
     train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
     assert (state["epoch"], state["batch"]) == (0, 1)
+
+
+def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
+    """A run killed after a mid-epoch periodic save left no log entry for those batches; the
+    resume logs them (they are in the weights), while a stop's own entry is not counted twice."""
+    samples = _object_samples(8)
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                      max_minutes=1e-9)  # stops (and logs) after the first batch
+    train(cfg, samples, out_dir=tmp_path, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    stopped = dict(state, log={**state["log"], "epochs": []})  # as a kill after a periodic save
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    torch.save(stopped, killed / "last.pt")
+    full = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP)
+    for folder in (tmp_path, killed):
+        _, log = train(full, samples, out_dir=folder, resume=True, progress=False, device="cpu")
+        assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
+        assert [e["complete"] for e in log["epochs"]] == [False, True, True]
+    assert log["epochs"][0]["restored"] and log["epochs"][0]["loss"] is None
