@@ -160,9 +160,11 @@ def checkpoint_card(name, net, config, log, data, points, machine, command):
 def export_checkpoint(path, net, config, log, data, points, command):
     """Save a shipped-style checkpoint at ``path`` (a :class:`~pathlib.Path` ending ``.pt``) with
     its :func:`checkpoint_card` next to it; returns the card."""
+    import os
     import platform
 
-    machine = f"{platform.machine()}, {log['threads']} torch threads, torch {log['torch']}"
+    machine = (f"{platform.machine()}, {os.cpu_count()} cores, {log['threads']} torch threads, "
+               f"{log.get('device', 'cpu')}, torch {log['torch']}")
     card = checkpoint_card(path.stem, net, config, log, data, points, machine, command)
     save_checkpoint(path, net, config.surrogate, config.diffusion, card)
     return card

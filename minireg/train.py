@@ -149,7 +149,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     out_dir = Path(out_dir) if out_dir else None
     log = {"config": _config_dict(config), "epochs": [], "world_size": world,
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-           "torch": torch.__version__, "threads": torch.get_num_threads()}
+           "torch": torch.__version__, "threads": torch.get_num_threads(),
+           "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
     start_epoch, start_batch, noise_state = 0, 0, None
     if resume and out_dir and (out_dir / "last.pt").exists():
         state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
