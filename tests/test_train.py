@@ -1,6 +1,7 @@
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 import textwrap
@@ -197,11 +198,15 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
     torch.save(_samples(16), tmp_path / "samples.pt")  # the workers read the pairs, not this file
     script.write_text(WORKER.format(net_kwargs=TINY_DCP, samples=str(tmp_path / "samples.pt"),
                                     out=str(tmp_path / "run")))
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29533",
-           str(script)]
+    with socket.socket() as probe:  # a free port: a fixed one may still be held by another run
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
+           f"--master_port={port}", str(script)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     res = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=240, env=env)
-    assert res.returncode == 0, res.stderr[-2000:]
+    # the workers' own error comes first in stderr, the launcher's summary last: show both
+    assert res.returncode == 0, res.stderr[:3000] + "\n...\n" + res.stderr[-1500:]
     log = json.loads((tmp_path / "run" / "log.json").read_text())
     assert log["world_size"] == 2
     a, b = log["rank_checksums"]
