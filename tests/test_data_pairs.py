@@ -425,3 +425,26 @@ def test_build_pairs_rejects_a_bad_config_or_unknown_setting(tiny_bop_seed11):
         build_pairs(tiny_bop_seed11, "test", "test_targets_bop19.json", 512)
     with pytest.raises(TypeError, match=r"unknown setting\(s\) \['crop'\]"):
         build_pairs(tiny_bop_seed11, crop=True, cache=False)
+
+
+def test_two_processes_writing_one_cache_do_not_collide(tmp_path, monkeypatch):
+    """Two trainings started together build the same cache: while one writes, the other finishes
+    and renames; the first must still land its own complete file (it once renamed a shared temp
+    file the other had already moved away: FileNotFoundError)."""
+    from minireg.data import pair_cache
+    from minireg.data.pair_config import PairReport
+
+    path, arrays, report = tmp_path / "pairs.npz", {"x": np.arange(3)}, PairReport()
+    savez, pids = np.savez, iter([101, 202])
+    monkeypatch.setattr(pair_cache.os, "getpid", lambda: next(pids))
+
+    def savez_while_another_writer_finishes(file, **kw):
+        savez(file, **kw)
+        monkeypatch.setattr(pair_cache.np, "savez", savez)
+        pair_cache._save_cache(path, arrays, report)  # the other process, start to finish
+
+    monkeypatch.setattr(pair_cache.np, "savez", savez_while_another_writer_finishes)
+    pair_cache._save_cache(path, arrays, report)
+    with np.load(path) as z:
+        assert z["x"].tolist() == [0, 1, 2]
+    assert [p.name for p in tmp_path.iterdir()] == ["pairs.npz"]  # no temp file left behind

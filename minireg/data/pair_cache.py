@@ -128,8 +128,13 @@ def _load_cache(path):
 
 
 def _save_cache(path, arrays, report):
-    """Write ``arrays`` and ``report`` (as JSON) to ``path`` atomically (temp file + rename)."""
+    """Write ``arrays`` and ``report`` (as JSON) to ``path`` atomically (temp file + rename).
+
+    The temp name carries the process id, so two processes that build the same cache at once
+    (two trainings started together) each rename their own complete file instead of racing
+    on one temp file.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, report=np.array(json.dumps(asdict(report))), **arrays)
     os.replace(tmp, path)
