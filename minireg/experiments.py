@@ -78,15 +78,77 @@ def table1_methods(names=None, folder="", baselines=True):
     return methods, notes
 
 
+#: Table 2's retrained blocks: Diff-DCP trained on minireg-synth by the shipped recipe with one
+#: setting changed (``tests/benchmarks/bench_ablation.py`` gives the commands), row -> checkpoint.
+#: Each block's default row (the paper's ``*``) is the shipped Diff-DCP itself (cosine, T = 200).
+RETRAINED = {
+    "trained-schedule": {"Linear schedule": "ablation/diff-dcp-linear-T200",
+                         "Cosine schedule": "diff-dcp"},
+    "T": {"Train. steps T=50": "ablation/diff-dcp-cosine-T50",
+          "Train. steps T=100": "ablation/diff-dcp-cosine-T100",
+          "Train. steps T=200": "diff-dcp"},
+}
+
+#: The paper's Table 2 (Diff-DCP; real TUD-L, LINEMOD and Occluded-LINEMOD): row -> dataset ->
+#: fractions below (5 deg, 10 deg, 1 cm, 2 cm). Its default (DCP+DiffAug+Rev.: cosine, T = 200,
+#: deterministic) is repeated in every block, as the paper's starred rows.
+PAPER_TABLE2 = {
+    "DCP": {"TUD-L": (0.23, 0.62, 0.04, 0.26), "LINEMOD": (0.06, 0.22, 0.11, 0.27),
+            "Occluded-LINEMOD": (0.03, 0.12, 0.11, 0.27)},
+    "DCP+DiffAug": {"TUD-L": (0.48, 0.82, 0.56, 0.88), "LINEMOD": (0.16, 0.42, 0.52, 0.71),
+                    "Occluded-LINEMOD": (0.07, 0.24, 0.33, 0.51)},
+    "DCP+DiffAug+Rev.": {"TUD-L": (0.65, 0.85, 0.73, 0.94), "LINEMOD": (0.22, 0.51, 0.65, 0.82),
+                          "Occluded-LINEMOD": (0.10, 0.29, 0.38, 0.57)},
+    "Linear schedule": {"TUD-L": (0.78, 0.93, 0.93, 0.97), "LINEMOD": (0.16, 0.44, 0.56, 0.75),
+                        "Occluded-LINEMOD": (0.10, 0.26, 0.35, 0.54)},
+    "Random infer.": {"TUD-L": (0.63, 0.86, 0.68, 0.92), "LINEMOD": (0.22, 0.50, 0.62, 0.80),
+                      "Occluded-LINEMOD": (0.11, 0.29, 0.38, 0.55)},
+    "Train. steps T=50": {"TUD-L": (0.61, 0.83, 0.65, 0.87), "LINEMOD": (0.19, 0.47, 0.54, 0.73),
+                          "Occluded-LINEMOD": (0.10, 0.27, 0.35, 0.55)},
+    "Train. steps T=100": {"TUD-L": (0.70, 0.92, 0.87, 0.95), "LINEMOD": (0.18, 0.46, 0.61, 0.80),
+                           "Occluded-LINEMOD": (0.12, 0.28, 0.42, 0.57)},
+}
+for _default in ("Cosine schedule", "Deterministic infer.", "Train. steps T=200"):
+    PAPER_TABLE2[_default] = PAPER_TABLE2["DCP+DiffAug+Rev."]
+
+
+def retrained_methods(block, seed=0):
+    """``{row: Registrar}`` of a retrained Table 2 block (:data:`RETRAINED`), each checkpoint with
+    the reverse process of its own card (a fresh 5-step schedule of the kind it was trained with).
+
+    Raises:
+        FileNotFoundError: a checkpoint of the block is missing (the message names it and the
+            benchmark that trains it).
+    """
+    methods = {}
+    for row, ckpt in RETRAINED[block].items():
+        if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
+            raise FileNotFoundError(
+                f"Table 2 block {block!r}, row {row!r}: no checkpoint {ckpt!r} under "
+                f"{CHECKPOINT_DIR}; tests/benchmarks/bench_ablation.py --help gives the command "
+                "that trains it")
+        net, diffusion, card = load_checkpoint(ckpt)
+        methods[row] = Registrar(net, diffusion, diffusion.inference_steps, seed=seed,
+                                 **card_points(card))
+    return methods
+
+
 def ablation_methods(model="dcp", block="top", seed=0):
     """Methods for one block of the paper's Table 2, from the shipped checkpoints.
 
     Blocks: ``"top"`` (plain / +DiffAug (one step) / +DiffAug+Rev. (reverse process)),
     ``"inference"`` (random vs deterministic reverse process), ``"steps"`` (1..5 reverse steps,
-    the paper's Fig. 3), ``"schedule"`` (a fresh cosine vs linear inference schedule) and, for
-    RPMNet, ``"inner"`` (its inner iterations per reverse step).
+    the paper's Fig. 3), ``"schedule"`` (a fresh cosine vs linear inference schedule, the same
+    network), for RPMNet ``"inner"`` (its inner iterations per reverse step), and for DCP the
+    retrained blocks ``"trained-schedule"`` and ``"T"`` (:func:`retrained_methods`; the paper
+    retrains Diff-DCP only).
     """
     label = {"dcp": "DCP", "rpmnet": "RPMNet"}[model]
+    if block in RETRAINED:
+        if model != "dcp":
+            raise ValueError(f"block {block!r} retrains Diff-DCP only (as the paper does), "
+                             f"not {model!r}")
+        return retrained_methods(block, seed)
     diff_net, diffusion, card = load_checkpoint(f"diff-{model}")
     kw = {**card_points(card), "seed": seed}
     steps = diffusion.inference_steps
@@ -109,7 +171,8 @@ def ablation_methods(model="dcp", block="top", seed=0):
         return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
                                                  surrogate_kwargs={"num_iter": k}, **kw)
                 for k in (1, 2, 3, 5)}
-    raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule or inner")
+    raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule, inner, "
+                     f"{' or '.join(RETRAINED)}")
 
 
 # ---- reading a Table 1 result -----------------------------------------------------------------

@@ -47,6 +47,38 @@ def test_unknown_ablation_block_is_named():
         experiments.ablation_methods("dcp", "nope")
 
 
+def test_retrained_blocks_are_dcp_only_and_name_a_missing_checkpoint(tmp_path, monkeypatch):
+    with pytest.raises(ValueError, match="block 'T' retrains Diff-DCP only"):
+        experiments.ablation_methods("rpmnet", "T")
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"row 'Linear schedule'.*'ablation/diff-dcp-linear"):
+        experiments.ablation_methods("dcp", "trained-schedule")
+
+
+def test_retrained_blocks_load_their_own_schedule_and_T(tmp_path, monkeypatch):
+    net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    for stem, diffusion in {"a": DiffusionConfig(schedule="linear", T=200),
+                            "b": DiffusionConfig(schedule="cosine", T=50)}.items():
+        inference.save_checkpoint(tmp_path / f"{stem}.pt", net, "dcp", diffusion, {"name": stem})
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setattr(inference, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setitem(experiments.RETRAINED, "T", {"lin": "a", "cos50": "b"})
+    methods = experiments.ablation_methods("dcp", "T")
+    assert list(methods) == ["lin", "cos50"]
+    assert [(m.diffusion.schedule, m.diffusion.T, m.steps) for m in methods.values()] == [
+        ("linear", 200, 5), ("cosine", 50, 5)]
+
+
+def test_paper_table2_defaults_repeat_its_starred_row():
+    rows = experiments.PAPER_TABLE2
+    for row in ("Cosine schedule", "Deterministic infer.", "Train. steps T=200"):
+        assert rows[row] == rows["DCP+DiffAug+Rev."] == {
+            "TUD-L": (0.65, 0.85, 0.73, 0.94), "LINEMOD": (0.22, 0.51, 0.65, 0.82),
+            "Occluded-LINEMOD": (0.10, 0.29, 0.38, 0.57)}
+    for block in experiments.RETRAINED.values():
+        assert set(block) <= set(rows)  # every retrained row has the paper's number beside it
+
+
 class _Result:
     """The two EvalResult pieces the recipes read: methods, summaries and paired bootstraps."""
 
