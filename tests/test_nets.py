@@ -193,7 +193,8 @@ def test_point_pair_features_are_invariant_and_offsets_rotate():
 
 @pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("dcp", {"dynamic_graph": True}),
                                             ("dcp", {"features": "ppf+xyz"}), *INVARIANT,
-                                            ("rpmnet", {}), ("rpmnet", {"radius": None})])
+                                            ("rpmnet", {}), ("rpmnet", {"radius": None}),
+                                            ("rpmnet", {"features": "hist+xyz"})])
 def test_forward_shapes_dtype_and_proper_se3(name, kwargs):
     source, model, _ = make_pairs(B=3)
     net = small_net(name, **kwargs).eval()
@@ -224,7 +225,8 @@ def test_cached_model_features_give_the_same_output(name):
     torch.testing.assert_close(H_cached, H, atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("rpmnet", {}), *INVARIANT])
+@pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("rpmnet", {}), *INVARIANT,
+                                            ("rpmnet", {"features": "hist+xyz"})])
 def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name, kwargs):
     source, model, _ = make_pairs(B=2)
     net = small_net(name, **kwargs).eval()
@@ -393,6 +395,24 @@ def test_rpmnet_moved_source_geometry_is_the_rotated_cached_one():
     # the reverse process reuses the graph of X for X_t: offsets recomputed, the rest kept
     offsets_cached, _ = net._geometry(transform_points(H, source), graph)
     torch.testing.assert_close(offsets_cached, offsets_moved, atol=1e-6, rtol=0)
+
+
+def test_rpmnet_hist_features_are_invariant_and_its_coordinates_are_not():
+    """``hist+xyz``: the histograms a rigid motion leaves unchanged join coordinate features that
+    it does not, so the reverse process still sees where the source is."""
+    source, model, _ = make_pairs(B=2)
+    net = small_net("rpmnet", features="hist+xyz").eval()
+    H = random_se3(2, 2.0, generator=torch.Generator().manual_seed(5))
+    moved = transform_points(H, source)
+    graph, graph_moved = net.encode_source(source), net.encode_source(moved)
+    assert graph.hist.shape == (2, source.shape[1], 64)
+    torch.testing.assert_close(graph_moved.hist, graph.hist, atol=1e-4, rtol=0)
+    assert small_net("rpmnet").encode_source(source).hist is None  # the other modes carry none
+    with torch.no_grad():
+        f = net.features(source * net.coord_scale, *net._geometry(source)[:1], graph.ppf, graph.hist)
+        offsets_m, _ = net._geometry(moved)
+        f_moved = net.features(moved * net.coord_scale, offsets_m, graph_moved.ppf, graph_moved.hist)
+    assert (f - f_moved).abs().max() > 1e-3
 
 
 # ---------------------------------------------------------------- bad input

@@ -204,6 +204,9 @@ def point_pair_features(points, normals, idx, unsigned=False):
     return offsets, torch.cat([angles, offsets.norm(dim=-1, keepdim=True)], dim=-1)
 
 
+HIST_BINS = 8  # per PPF channel: 2 x 4 x 8 = 64 histogram channels per point
+
+
 @torch.no_grad()
 def ppf_histograms(points, normals, idx, bins=8):
     """Histograms of a neighbourhood's unsigned PPF: a fixed (not learned) invariant descriptor.

@@ -42,12 +42,12 @@ from minireg.nets.common import (
     mlp,
     neighbour_max,
     point_pair_features,
+    HIST_BINS,
     ppf_histograms,
     weighted_procrustes,
 )
 
 FEATURES = ("xyz", "ppf", "ppf+xyz", "hist", "hist+xyz")
-HIST_BINS = 8  # per PPF channel: 2 x 4 x 8 = 64 input channels
 
 
 @dataclass(frozen=True)

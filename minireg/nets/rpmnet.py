@@ -7,7 +7,11 @@ without a partner send their mass there) -> weighted Procrustes from the match w
 PointNet at every iteration, which anneals the matching as the clouds come together.
 
 Features (early fusion): per neighbour ``(x_i, x_j - x_i, PPF_ij)``, a shared MLP, max pooling over
-the neighbourhood, another MLP, L2-normalised. Normals are estimated here by PCA.
+the neighbourhood, another MLP, L2-normalised. Normals are estimated here by PCA. For poses far
+from the identity, ``features="ppf"`` keeps only the (unsigned) PPF, and ``"hist+xyz"`` adds each
+point's fixed PPF histograms (:func:`~minireg.nets.common.ppf_histograms`, as DCP's ``hist`` inputs)
+after the pooling: an invariant descriptor that recognises a part at any rotation, beside the
+coordinates that let later iterations and reverse steps refine.
 
 The source moves rigidly between iterations, so its neighbourhoods and point-pair features never
 change and the offsets and normals simply rotate; they are computed once per call. Earlier
@@ -33,15 +37,17 @@ from minireg.nets.common import (
     check_cloud,
     check_pair,
     estimate_normals,
+    HIST_BINS,
     gather,
     knn,
     mlp,
     point_pair_features,
+    ppf_histograms,
     weighted_procrustes,
 )
 from minireg.nets.sinkhorn import sinkhorn_match
 
-FEATURES = ("ppf+xyz", "ppf")
+FEATURES = ("ppf+xyz", "ppf", "hist+xyz")
 
 
 @dataclass(frozen=True)
@@ -54,31 +60,38 @@ class RPMNetModelCache(ModelCache):
 
 @dataclass(frozen=True)
 class RPMNetSourceGraph(SourceGraph):
-    """kNN ``idx (B, N, k)``, ``ppf (B, N, k, 4)`` and the mask ``far (B, N, k, 1)`` of neighbours
-    beyond the radius (see :meth:`RPMNet._geometry`)."""
+    """kNN ``idx (B, N, k)``, ``ppf (B, N, k, 4)``, the mask ``far (B, N, k, 1)`` of neighbours
+    beyond the radius and, for ``"hist+xyz"``, the PPF histograms ``hist (B, N, 64)`` (see
+    :meth:`RPMNet._geometry`)."""
 
     ppf: torch.Tensor
     far: torch.Tensor
+    hist: torch.Tensor | None = None
 class PPFFeatures(nn.Module):
     """Early-fusion features: MLP over ``(xyz, offset, PPF)`` (10 channels), max over ``k``, MLP.
 
     With ``use_xyz=False`` only the (unsigned) PPF enter (4 channels): rotation-invariant features.
+    With ``hist_dim > 0`` a per-point descriptor ``(B, N, hist_dim)`` joins the pooled features.
     """
 
-    def __init__(self, feat_dim, use_xyz=True):
+    def __init__(self, feat_dim, use_xyz=True, hist_dim=0):
         super().__init__()
         # per edge, no norm; the last ReLU is applied after the max (same result, max(relu) =
         # relu(max)), saving a pass over the widest per-edge tensor
         self.use_xyz = use_xyz
         self.prepool = mlp([10 if use_xyz else 4, feat_dim, feat_dim, 2 * feat_dim],
                            last_act=False, norm=False)
-        self.postpool = mlp([2 * feat_dim, 2 * feat_dim, feat_dim, feat_dim], last_act=False)
+        self.postpool = mlp([2 * feat_dim + hist_dim, 2 * feat_dim, feat_dim, feat_dim],
+                            last_act=False)
 
-    def forward(self, xyz, offsets, ppf):
-        """``xyz (B, N, 3)``, ``offsets (B, N, k, 3)``, ``ppf (B, N, k, 4)`` -> ``(B, N, F)`` unit."""
+    def forward(self, xyz, offsets, ppf, hist=None):
+        """``xyz (B, N, 3)``, ``offsets (B, N, k, 3)``, ``ppf (B, N, k, 4)``, ``hist (B, N, H)``
+        or None -> ``(B, N, F)`` unit."""
         x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1) \
             if self.use_xyz else ppf
         pooled = F.relu(self.prepool(x).max(dim=2).values)  # (B, N, 2F)
+        if hist is not None:
+            pooled = torch.cat([pooled, hist], dim=-1)
         return F.normalize(self.postpool(pooled), dim=-1)
 
 
@@ -121,8 +134,10 @@ class RPMNet(Surrogate):
         num_iter_train: inner iterations in training mode (paper: 2).
         num_iter_eval: inner iterations in eval mode (paper: 5).
         coord_scale: factor (1/metres) applied to coordinates before the feature networks.
-        features: ``"ppf+xyz"`` (RPM-Net's early fusion) or ``"ppf"`` (unsigned PPF only: the
-            matching features are rotation-invariant, for poses far from the identity).
+        features: ``"ppf+xyz"`` (RPM-Net's early fusion), ``"ppf"`` (unsigned PPF only: the
+            matching features are rotation-invariant, for poses far from the identity) or
+            ``"hist+xyz"`` (unsigned PPF with coordinates, plus fixed PPF histograms over the
+            ``k`` nearest neighbours, whatever the radius).
     """
 
     model_cache_type = RPMNetModelCache
@@ -148,8 +163,10 @@ class RPMNet(Surrogate):
         if self._config["k"] < 3:
             raise ValueError(f"'k' must be >= 3 for PCA normals, got {k}")
         self.k, self.coord_scale = self._config["k"], self._config["coord_scale"]
-        self.unsigned = features == "ppf"
-        self.features = PPFFeatures(self._config["feat_dim"], use_xyz=not self.unsigned)
+        self.unsigned = features != "ppf+xyz"  # PCA normals have no sign: invariants ignore it
+        self.hist = features == "hist+xyz"
+        self.features = PPFFeatures(self._config["feat_dim"], use_xyz=features != "ppf",
+                                    hist_dim=8 * HIST_BINS if self.hist else 0)
         self.annealing = AnnealingNet(self._config["annealing_channels"])
 
     def config(self):
@@ -183,14 +200,15 @@ class RPMNet(Surrogate):
             offsets = gather(scaled, graph.idx) - scaled.unsqueeze(2)
             return offsets.masked_fill(graph.far, 0.0), graph
         idx = knn(scaled, self.k)
-        offsets, ppf = point_pair_features(scaled, estimate_normals(scaled, idx), idx,
-                                           unsigned=self.unsigned)
+        normals = estimate_normals(scaled, idx)
+        offsets, ppf = point_pair_features(scaled, normals, idx, unsigned=self.unsigned)
+        hist = ppf_histograms(scaled, normals, idx, HIST_BINS) if self.hist else None
         if self._config["radius"] is None:
             far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
         else:
             far = ppf[..., 3:] > self._config["radius"] * self.coord_scale
             offsets, ppf = offsets.masked_fill(far, 0.0), ppf.masked_fill(far, 0.0)
-        return offsets, RPMNetSourceGraph(idx=idx, ppf=ppf, far=far)
+        return offsets, RPMNetSourceGraph(idx=idx, ppf=ppf, far=far, hist=hist)
 
     def encode_source(self, source):
         """What a rigid motion of ``source (B, N, 3)`` leaves unchanged, for every ``X_t`` of the
@@ -212,7 +230,8 @@ class RPMNet(Surrogate):
         check_cloud(model, "model", self.k, self._dtype())
         scaled = model * self.coord_scale
         offsets, graph = self._geometry(model)
-        return RPMNetModelCache(model=model, features=self.features(scaled, offsets, graph.ppf),
+        return RPMNetModelCache(model=model,
+                                features=self.features(scaled, offsets, graph.ppf, graph.hist),
                                 pool=self.annealing.pool(scaled, 1))
 
     def forward(self, source, model, model_features=None, num_iter=None, source_graph=None,
@@ -246,15 +265,14 @@ class RPMNet(Surrogate):
         if source_graph is not None:
             self.check_source_graph(source_graph, source)
         offsets, graph = self._geometry(source, source_graph)  # once per call: rigid-invariant
-        ppf = graph.ppf  # up to the offsets' rotation
         grad = torch.is_grad_enabled()
         H = None
         for it in range(num_iter):
             with torch.set_grad_enabled(grad and it == num_iter - 1):
-                H, log_alpha = self._step(source, model, model_features, offsets, ppf, H)
+                H, log_alpha = self._step(source, model, model_features, offsets, graph, H)
         return (H, torch.log_softmax(log_alpha, dim=-1)) if return_matches else H
 
-    def _step(self, source, model, model_features, offsets, ppf, H):
+    def _step(self, source, model, model_features, offsets, graph, H):
         """One match-and-solve iteration from the current estimate ``H`` (``None``: identity):
         the new estimate and the affinities ``log_alpha (B, N, M)`` it matched with."""
         moved, moved_offsets = source, offsets
@@ -265,7 +283,7 @@ class RPMNet(Surrogate):
             moved_offsets = (offsets.reshape(B, N * k, 3) @ H[:, :3, :3].transpose(-1, -2)).view(
                 B, N, k, 3)
         scaled = moved * self.coord_scale
-        feats = self.features(scaled, moved_offsets, ppf)  # (B, N, F)
+        feats = self.features(scaled, moved_offsets, graph.ppf, graph.hist)  # (B, N, F)
         beta, alpha = self.annealing(self.annealing.pool(scaled, 0), model_features.pool)
         # -beta (|f - g|^2 - alpha) = 2 beta f.g - beta (2 - alpha) for unit features
         log_alpha = torch.baddbmm((-beta * (2 - alpha))[:, None, None],
