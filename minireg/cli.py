@@ -46,6 +46,8 @@ def cmd_train(args):
     from .diffusion import DiffusionConfig
     from .train import TrainConfig, train
 
+    if args.export:  # load the card writer now: a run that spans a code edit (hours, resumed
+        from . import experiments  # noqa: F401  across sessions) exports with the code it began with
     net_kwargs = args.net_kwargs or {}
     diffusion = DiffusionConfig(schedule=args.schedule, T=args.T, gamma=args.gamma,
                                 gamma_trans=args.gamma_trans, gamma_rot=args.gamma_rot,
