@@ -233,7 +233,7 @@ def export_checkpoint(path, net, config, log, data, points, command):
     return card
 
 
-def update_cards(result, dataset, n_pairs, folder=""):
+def update_cards(result, dataset, n_pairs, folder="", rows=None):
     """Write each shipped checkpoint's test metrics from ``result`` into its JSON card.
 
     Args:
@@ -241,14 +241,18 @@ def update_cards(result, dataset, n_pairs, folder=""):
         dataset: the test set, in words.
         n_pairs: how many test pairs ran.
         folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
+        rows: ``{row: checkpoint name}`` to write instead of Table 1's (e.g. a block of
+            :data:`RETRAINED`); names are relative to :data:`CHECKPOINT_DIR`, ``folder`` unused.
     Returns:
         the paths of the cards written.
     """
     written = []
-    for row, ckpt in SHIPPED.items():
+    if rows is None:
+        rows = {row: f"{folder}/{stem}" if folder else stem for row, stem in SHIPPED.items()}
+    for row, ckpt in rows.items():
         if row not in result.methods:
             continue
-        path = CHECKPOINT_DIR / folder / f"{ckpt}.json"
+        path = CHECKPOINT_DIR / f"{ckpt}.json"
         card = json.loads(path.read_text())
         s = result.summary(row)
         card["test_metrics"] = {"dataset": dataset, "split": "test", "pairs": n_pairs,

@@ -31,7 +31,7 @@ import torch
 
 from minireg.data.synthetic import MINIREG_SYNTH, MINIREG_SYNTH_VAL, load_minireg_synth
 from minireg.evaluate import evaluate, table
-from minireg.experiments import PAPER_TABLE2, RETRAINED, ablation_methods
+from minireg.experiments import PAPER_TABLE2, RETRAINED, ablation_methods, update_cards
 
 
 def main():
@@ -63,6 +63,10 @@ def main():
             print(f"\n{model} / {block} ({len(samples)} {name} test pairs)\n{text}")
             out["tables"][f"{model}/{block}"] = {"markdown": text, "summary": {
                 m: res.summary(m) for m in res.methods}}
+            if block in RETRAINED and args.split == "test" and args.limit is None:
+                retrained = {r: c for r, c in RETRAINED[block].items() if c.startswith("ablation/")}
+                update_cards(res, f"{name} (5 deterministic reverse steps)", len(samples),
+                             rows=retrained)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"saved {args.out}")
