@@ -225,7 +225,7 @@ def test_save_checkpoint_rejects_inference_steps_below_one(steps, tmp_path):
 def test_every_shipped_checkpoint_loads_is_small_and_has_a_full_card(path):
     """Every committed checkpoint, in any dataset folder: it loads, stays under the 5 MB of the
     issues, and its card says what it was trained on, how, for how long and how it scored."""
-    net, diffusion, card = load_checkpoint(path)
+    _, diffusion, card = load_checkpoint(path)
     assert path.stat().st_size < 5 * 2**20
     assert {"command", "data", "wall_minutes", "machine", "epochs_completed",
             "test_metrics"} <= set(card), sorted(card)

@@ -400,7 +400,7 @@ def test_rpmnet_moved_source_geometry_is_the_rotated_cached_one():
 def test_rpmnet_hist_features_are_invariant_and_its_coordinates_are_not():
     """``hist+xyz``: the histograms a rigid motion leaves unchanged join coordinate features that
     it does not, so the reverse process still sees where the source is."""
-    source, model, _ = make_pairs(B=2)
+    source = make_pairs(B=2)[0]
     net = small_net("rpmnet", features="hist+xyz").eval()
     H = random_se3(2, 2.0, generator=torch.Generator().manual_seed(5))
     moved = transform_points(H, source)
@@ -408,6 +408,9 @@ def test_rpmnet_hist_features_are_invariant_and_its_coordinates_are_not():
     assert graph.hist.shape == (2, source.shape[1], 64)
     torch.testing.assert_close(graph_moved.hist, graph.hist, atol=1e-4, rtol=0)
     assert small_net("rpmnet").encode_source(source).hist is None  # the other modes carry none
+    scaled = source * net.coord_scale  # the PPF handed in (computed once) give the same histograms
+    idx = knn(scaled, net.k)
+    torch.testing.assert_close(graph.hist, ppf_histograms(scaled, estimate_normals(scaled, idx), idx))
     with torch.no_grad():
         f = net.features(source * net.coord_scale, *net._geometry(source)[:1], graph.ppf, graph.hist)
         offsets_m, _ = net._geometry(moved)

@@ -208,7 +208,7 @@ HIST_BINS = 8  # per PPF channel: 2 x 4 x 8 = 64 histogram channels per point
 
 
 @torch.no_grad()
-def ppf_histograms(points, normals, idx, bins=8):
+def ppf_histograms(points, normals, idx, bins=8, ppf=None):
     """Histograms of a neighbourhood's unsigned PPF: a fixed (not learned) invariant descriptor.
 
     Per point, each of the 4 unsigned PPF channels over its ``k`` neighbours (angles over
@@ -221,10 +221,12 @@ def ppf_histograms(points, normals, idx, bins=8):
         points: ``(B, N, 3)``.
         normals: ``(B, N, 3)`` unit normals.
         idx: ``(B, N, k)`` neighbourhoods.
+        ppf: the unsigned PPF ``(B, N, k, 4)`` of these, if the caller has them already.
     Returns:
         ``(B, N, 8 bins)``: the point's own histograms, then their neighbourhood mean.
     """
-    ppf = point_pair_features(points, normals, idx, unsigned=True)[1]  # (B, N, k, 4)
+    if ppf is None:
+        ppf = point_pair_features(points, normals, idx, unsigned=True)[1]  # (B, N, k, 4)
     d = ppf[..., 3:]
     scaled = torch.cat([ppf[..., :3] / (math.pi / 2),
                         d / d.amax(dim=2, keepdim=True).clamp(min=1e-12)], dim=-1)

@@ -35,6 +35,7 @@ from torch import nn
 
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
+    HIST_BINS,
     check_cloud,
     check_pair,
     estimate_normals,
@@ -42,7 +43,6 @@ from minireg.nets.common import (
     mlp,
     neighbour_max,
     point_pair_features,
-    HIST_BINS,
     ppf_histograms,
     weighted_procrustes,
 )

@@ -34,10 +34,10 @@ from torch import nn
 from minireg.lie import transform_points
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
+    HIST_BINS,
     check_cloud,
     check_pair,
     estimate_normals,
-    HIST_BINS,
     gather,
     knn,
     mlp,
@@ -202,7 +202,7 @@ class RPMNet(Surrogate):
         idx = knn(scaled, self.k)
         normals = estimate_normals(scaled, idx)
         offsets, ppf = point_pair_features(scaled, normals, idx, unsigned=self.unsigned)
-        hist = ppf_histograms(scaled, normals, idx, HIST_BINS) if self.hist else None
+        hist = ppf_histograms(scaled, normals, idx, HIST_BINS, ppf=ppf) if self.hist else None
         if self._config["radius"] is None:
             far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
         else:
