@@ -235,10 +235,12 @@ def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name, kwargs):
         for seed in range(3):
             moved = transform_points(random_se3(2, 0.05, generator=torch.Generator().manual_seed(seed)),
                                      source)
-            # equal up to float rounding of the recomputed PCA normals (0.02 mm seen; PPF-only
-            # inputs pass every normal's rounding on to the matches: 0.5 mm seen)
+            # equal up to float rounding of the recomputed PCA normals (0.02 mm seen; inputs with
+            # PPF, RPMNet's default among them, pass every normal's rounding on to the matches:
+            # 0.1 mm seen for RPMNet's default on an AMD EPYC, 0.5 mm for PPF-only)
+            ppf_inputs = bool(kwargs) or name == "rpmnet"
             torch.testing.assert_close(net(moved, model, source_graph=graph), net(moved, model),
-                                       atol=2e-3 if kwargs else 1e-4, rtol=0)
+                                       atol=2e-3 if ppf_inputs else 1e-4, rtol=0)
 
 
 @pytest.mark.parametrize(("name", "kwargs"), INVARIANT)
