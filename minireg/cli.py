@@ -57,7 +57,8 @@ def cmd_train(args):
                          diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes,
                          share_models=args.share_models,
                          checkpoint_minutes=args.checkpoint_minutes,
-                         match_weight=args.match_weight)
+                         match_weight=args.match_weight,
+                         first_step_fraction=args.first_step_fraction, init=args.init)
     render = args.data in RENDERS
     dataset = RENDERS[args.data] if render else args.dataset
     split = args.split or "train"

@@ -53,6 +53,11 @@ def non_negative_float(text):
     return _number(text, float, lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
 
 
+def unit_fraction(text):
+    """A number in [0, 1]."""
+    return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
+
+
 def json_object(text):
     """A JSON object (``dict``), e.g. ``'{"emb_dims": 64}'``."""
     try:
@@ -150,6 +155,10 @@ def _check_train(parser, args):
     problem = _folder_problem(Path(args.out))
     if problem:
         parser.error(f"argument --out: {problem}")
+    if args.init and not Path(args.init).is_file():
+        parser.error(f"argument --init: no checkpoint file at {args.init}")
+    if args.first_step_fraction and args.mode == "plain":
+        parser.error("argument --first-step-fraction: plain mode draws no t")
     if args.export:
         _check_export(parser, args.export)
 
@@ -259,6 +268,12 @@ def build_parser():
                    help="also save last.pt every this many minutes inside an epoch (--resume)")
     t.add_argument("--match-weight", type=non_negative_float, default=0.0,
                    help="weight of the auxiliary correspondence loss beside Eq. 13 (DCP)")
+    t.add_argument("--first-step-fraction", type=unit_fraction, default=0.0,
+                   help="fraction of diffused pairs drawn at t = T, the reverse process's first "
+                        "step (default 0: the paper's uniform t)")
+    t.add_argument("--init", default=None,
+                   help="start from this checkpoint's weights (same network config), fresh "
+                        "optimiser")
     t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
     t.add_argument("--resume", action="store_true")
     t.add_argument("--export", default=None,

@@ -59,6 +59,14 @@ class TrainConfig:
     #: alone), and its radius in metres. Needs a surrogate whose forward takes ``return_matches``.
     match_weight: float = 0.0
     match_radius: float = 0.02
+    #: Not in the paper (default 0: Alg. 1's ``t ~ U{1..T}``). Fraction of the diffused pairs drawn
+    #: at ``t = T`` instead, the pose the reverse process starts from (``H_T`` near the identity):
+    #: the uniform draw leaves most of the rotation to undo in few pairs, and that first step is
+    #: where a reverse process on poses far from the identity fails (``docs/training.md``).
+    first_step_fraction: float = 0.0
+    #: Start from these weights (a shipped checkpoint or a run's ``last.pt``; same network config)
+    #: with a fresh optimiser; ignored when ``resume`` finds a ``last.pt`` of this run.
+    init: str | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -66,6 +74,8 @@ class TrainConfig:
         if self.match_weight and not surrogate_class(self.surrogate).returns_matches:
             raise ValueError(f"match_weight needs soft correspondences, which {self.surrogate!r} "
                              f"does not return (its returns_matches is False)")
+        if not 0.0 <= self.first_step_fraction <= 1.0:
+            raise ValueError(f"first_step_fraction must be in [0, 1], got {self.first_step_fraction}")
         if isinstance(self.diffusion, dict):
             object.__setattr__(self, "diffusion", DiffusionConfig(**self.diffusion))
 
@@ -114,9 +124,33 @@ def training_inputs(batch, config, schedule, generator=None):
     source, H0 = batch["source"], batch["H0"]
     if config.mode == "plain":
         return source, H0
-    t = torch.randint(1, schedule.T + 1, (H0.shape[0],), generator=generator)
+    t = draw_t(H0.shape[0], schedule.T, config.first_step_fraction, generator)
     H_t = q_sample(H0, t, schedule, config.diffusion, generator)
     return transform_points(H_t, source), H0 @ se3_inverse(H_t)
+
+
+def draw_t(n, T, first_step_fraction=0.0, generator=None):
+    """``(n,)`` diffusion steps: ``U{1..T}`` (Alg. 1), each replaced by ``T`` with probability
+    ``first_step_fraction`` (:attr:`TrainConfig.first_step_fraction`)."""
+    t = torch.randint(1, T + 1, (n,), generator=generator)
+    if first_step_fraction:
+        first = torch.rand(n, generator=generator) < first_step_fraction
+        t = torch.where(first, torch.full_like(t, T), t)
+    return t
+
+
+def load_init_weights(net, surrogate, path, device="cpu"):
+    """Copy the weights of the checkpoint at ``path`` (shipped ``.pt`` or a run's ``last.pt``) into
+    ``net``, a ``surrogate`` (``"dcp"``, ...). Raises ``ValueError`` naming the file if it holds no
+    weights, another network or another config."""
+    state = torch.load(path, map_location=device, weights_only=False)
+    if not isinstance(state, dict) or "state_dict" not in state or "net_config" not in state:
+        raise ValueError(f"init {path}: not a minireg checkpoint or run state (no weights/config)")
+    name, stored = str(state.get("net", "")).lower(), state["net_config"]
+    if name != surrogate.lower() or stored != net.config():
+        raise ValueError(f"init {path}: holds {name}({stored}), this run trains "
+                         f"{surrogate.lower()}({net.config()})")
+    net.load_state_dict(state["state_dict"])
 
 
 def _dist_info():
@@ -160,6 +194,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         noise_state = state.get("noise_rng")
         _log_restored_batches(log, start_epoch, start_batch, config.batch_size * world)
+    elif config.init:
+        load_init_weights(net, config.surrogate, config.init, device)
     wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None

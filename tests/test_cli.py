@@ -26,6 +26,17 @@ def test_train_flags_parse():
     assert build_parser().parse_args(["train", "--surrogate", "rpmnet"]).surrogate == "rpmnet"
 
 
+def test_first_step_fraction_and_init_flags(tmp_path, capsys):
+    args = build_parser().parse_args(["train", "--first-step-fraction", "0.5"])
+    assert args.first_step_fraction == 0.5 and args.init is None
+    assert "[0, 1]" in _rejected(["train", "--first-step-fraction", "2"], capsys)
+    assert "plain mode" in _rejected(["train", "--mode", "plain", "--first-step-fraction", "0.5",
+                                      "--out", str(tmp_path / "run")], capsys)
+    missing = str(tmp_path / "nowhere.pt")
+    assert "nowhere.pt" in _rejected(["train", "--init", missing, "--out", str(tmp_path / "r")],
+                                     capsys)
+
+
 def test_a_stored_config_names_its_surrogate_under_either_key():
     from minireg.train import TrainConfig, _config_dict, net_name
 

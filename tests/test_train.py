@@ -22,6 +22,8 @@ from minireg.train import (
     _predict,
     collate,
     distinct_models,
+    draw_t,
+    load_init_weights,
     train,
     training_inputs,
 )
@@ -292,3 +294,42 @@ def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
         assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
         assert [e["complete"] for e in log["epochs"]] == [False, True, True]
     assert log["epochs"][0]["restored"] and log["epochs"][0]["loss"] is None
+
+
+def test_first_step_fraction_draws_t_equal_to_T_that_often():
+    g = torch.Generator().manual_seed(0)
+    assert set(draw_t(4000, 200, 0.0, g).unique().tolist()) <= set(range(1, 201))  # Alg. 1
+    assert (draw_t(50, 200, 1.0, g) == 200).all()
+    share = (draw_t(4000, 200, 0.5, g) == 200).float().mean().item()
+    assert abs(share - (0.5 + 0.5 / 200)) < 0.03  # t = T directly, or drawn uniformly as T
+    with pytest.raises(ValueError, match="first_step_fraction"):
+        TrainConfig(first_step_fraction=1.5)
+
+
+def test_first_step_fraction_one_gives_the_first_reverse_step_input():
+    """At t = T the cosine schedule keeps almost none of H_0: X_T is the scan moved by noise only."""
+    batch = collate(_samples(8))
+    cfg = TrainConfig(mode="diffusion", first_step_fraction=1.0,
+                      diffusion=DiffusionConfig(gamma=1e-6))
+    X_t, target = training_inputs(batch, cfg, cosine_schedule(200), torch.Generator().manual_seed(0))
+    # sqrt(abar_T) = 2.5e-4 of the pose is left, under a millimetre here
+    torch.testing.assert_close(X_t, batch["source"], atol=1e-3, rtol=0)
+    torch.testing.assert_close(target, batch["H0"], atol=1e-3, rtol=0)
+
+
+def test_init_starts_from_a_checkpoint_and_rejects_another_config(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", mode="diffusion", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    net, _ = train(cfg, _samples(8), out_dir=tmp_path / "a", progress=False, device="cpu")
+    path = tmp_path / "a.pt"
+    save_checkpoint(path, net, "dcp", cfg.diffusion, {"name": "a"})
+    fresh = build_surrogate("dcp", **TINY_DCP)
+    load_init_weights(fresh, "dcp", path)
+    torch.testing.assert_close(_weights(fresh), _weights(net))
+    zero = TrainConfig(surrogate="dcp", mode="diffusion", epochs=0, net_kwargs=TINY_DCP, init=str(path))
+    started, _ = train(zero, _samples(8), progress=False, device="cpu")
+    torch.testing.assert_close(_weights(started), _weights(net))  # no epoch: the init weights
+    other = build_surrogate("dcp", **{**TINY_DCP, "emb_dims": 32})
+    with pytest.raises(ValueError, match="a.pt"):
+        load_init_weights(other, "dcp", path)
+    with pytest.raises(ValueError, match="rpmnet"):
+        load_init_weights(build_surrogate("rpmnet", k=8), "rpmnet", path)
