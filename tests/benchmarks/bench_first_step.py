@@ -1,0 +1,151 @@
+"""Where a surrogate fails on poses far from the identity: its first step, or its fixed point.
+
+On a render's **val** split (never test: choices are made here), for each checkpoint:
+
+* **first step**: one call from the scan as it is (the identity: what plain training sees and
+  where the reverse process starts). The fraction of targets it brings within 5 and 30 degrees
+  (30: the basin later steps can refine from), its median rotation error.
+* **fixed point**: one call on the scan already moved to its true pose. A good surrogate stays
+  there; we report how far it moves the scan (degrees, and the scan centroid in cm) and the
+  cosine between that centroid move and the direction to the model's centroid (near 1: the
+  estimate is pulled towards the middle of the complete model).
+* **reverse process**: ``--steps`` reverse steps (Alg. 2), the row ``minireg eval`` reports.
+
+    python tests/benchmarks/bench_first_step.py [--dataset tudl|lmo] [--per-object 30]
+        [--steps 5] [--checkpoints PATH ...] [--beta-scale 1 2 4 8] [--tag TEXT] [--out FILE]
+
+``--beta-scale``: RPMNet checkpoints are also run with their predicted inverse temperature beta
+multiplied by each factor (sharper soft matches), a row each: does sharper matching remove a
+fixed point's pull towards the model's centre?
+
+Default checkpoints: the dataset's shipped folder (``minireg/checkpoints/DATASET/*.pt``). Needs
+the render's val split (``MINIREG_BOP_MODELS``). Rows are named ``folder/file.pt`` (``@TAG`` with
+``--tag``, e.g. the commit of weights since replaced) and added to
+``results/first_step_DATASET_val.json``, which keeps the rows of earlier runs on the same targets.
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from minireg.data.bop_synth import load_bop_synth
+from minireg.data.datasets import first_per_object
+from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint
+from minireg.lie import transform_points
+from minireg.metrics import pose_errors, rotation_error_deg
+
+
+class ScaledAnnealing(torch.nn.Module):
+    """RPMNet's annealing net with its ``beta`` multiplied by ``scale`` (``alpha`` unchanged)."""
+
+    def __init__(self, annealing, scale):
+        super().__init__()
+        self.inner, self.scale = annealing, scale
+
+    def pool(self, points, flag):
+        return self.inner.pool(points, flag)
+
+    def forward(self, source_pool, model_pool):
+        beta, alpha = self.inner(source_pool, model_pool)
+        return self.scale * beta, alpha
+
+
+def _variants(path, scales, tag=None):
+    """``(label, net, diffusion)`` for a checkpoint, and its beta-scaled copies for RPMNet."""
+    label = f"{Path(path).parent.name}/{Path(path).name}" + (f"@{tag}" if tag else "")
+    net, diffusion, _ = load_checkpoint(path)
+    yield label, net, diffusion
+    for scale in scales if hasattr(net, "annealing") else ():
+        if scale != 1:
+            scaled, _, _ = load_checkpoint(path)
+            scaled.annealing = ScaledAnnealing(scaled.annealing, scale)
+            yield f"{label} beta x{scale:g}", scaled, diffusion
+
+
+def _median(values):
+    return float(torch.tensor(values).median())
+
+
+def fixed_point(net, samples):
+    """One call at the true pose, per sample: ``(rotation moved deg, centroid moved cm, cos to
+    the model centroid)``."""
+    rows = []
+    for s in samples:
+        source = torch.as_tensor(s["source"], dtype=torch.float32)[None]
+        model = torch.as_tensor(s["model"], dtype=torch.float32)[None]
+        X = transform_points(torch.as_tensor(s["H0"], dtype=torch.float32)[None], source)
+        with torch.no_grad():
+            H = net(X, model, **net.reverse_kwargs(1))
+        moved = transform_points(H, X).mean(1) - X.mean(1)
+        centre = model.mean(1) - X.mean(1)
+        cos = torch.nn.functional.cosine_similarity(moved, centre).item()
+        rows.append((rotation_error_deg(H[0, :3, :3], torch.eye(3)).item(),
+                     100 * moved.norm().item(), cos))
+    return rows
+
+
+def reverse(net, diffusion, samples, steps):
+    """``(rotation errors deg, translation errors cm)`` of a ``steps``-step registration per
+    sample; a prediction that is not a pose counts as 180 deg and 100 cm."""
+    registrar = Registrar(net, diffusion, steps=steps)
+    re, te = [], []
+    with torch.no_grad():
+        for s in samples:
+            err = pose_errors(registrar(s["source"], s["model"]), s)
+            r, t = err.re_deg.item(), err.te_cm.item()
+            re.append(r if math.isfinite(r) else 180.0)
+            te.append(t if math.isfinite(t) else 100.0)
+    return re, te
+
+
+def _summary(re, te):
+    return {"5deg": sum(e < 5 for e in re) / len(re), "30deg": sum(e < 30 for e in re) / len(re),
+            "median_deg": _median(re), "1cm": sum(e < 1 for e in te) / len(te),
+            "median_cm": _median(te)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", choices=["tudl", "lmo"], default="tudl")
+    ap.add_argument("--per-object", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--checkpoints", nargs="+", default=None)
+    ap.add_argument("--beta-scale", nargs="+", type=float, default=[])
+    ap.add_argument("--tag", default=None)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    paths = args.checkpoints or sorted(str(p) for p in (CHECKPOINT_DIR / args.dataset).glob("*.pt"))
+    samples = first_per_object(load_bop_synth(args.dataset, "val", progress=False), args.per_object)
+    out = {"data": f"{args.dataset} render, val split", "pairs": len(samples),
+           "steps": args.steps, "checkpoints": {}}
+    dest = Path(args.out or Path(__file__).parent / "results" / f"first_step_{args.dataset}_val.json")
+    saved = json.loads(dest.read_text()) if dest.exists() else {}
+    if (saved.get("data"), saved.get("pairs"), saved.get("steps")) == (out["data"], out["pairs"],
+                                                                       out["steps"]):
+        out["checkpoints"] = saved["checkpoints"]  # same targets: earlier rows stay
+    print(f"{out['data']}: {len(samples)} targets ({args.per_object} per object)")
+    print(f"{'checkpoint':30s} | first step: 5deg <30deg median-deg median-cm | fixed point: "
+          f"deg cm cos | {args.steps} steps: 5deg <30deg median-deg 1cm median-cm")
+    for label, net, diffusion in (v for p in paths for v in _variants(p, args.beta_scale, args.tag)):
+        fixed = fixed_point(net, samples)
+        row = {"first_step": _summary(*reverse(net, diffusion, samples, 1)),
+               "fixed_point": {"moved_deg": _median([r[0] for r in fixed]),
+                               "moved_cm": _median([r[1] for r in fixed]),
+                               "cos_to_model_centre": _median([r[2] for r in fixed])},
+               "reverse": _summary(*reverse(net, diffusion, samples, args.steps))}
+        out["checkpoints"][label] = row
+        f, x, r = row["first_step"], row["fixed_point"], row["reverse"]
+        print(f"{label:30s} | {f['5deg']:.2f} {f['30deg']:.2f} {f['median_deg']:6.1f} "
+              f"{f['median_cm']:5.2f} | {x['moved_deg']:5.1f} {x['moved_cm']:4.2f} "
+              f"{x['cos_to_model_centre']:5.2f} | {r['5deg']:.2f} {r['30deg']:.2f} "
+              f"{r['median_deg']:6.1f} {r['1cm']:.2f} {r['median_cm']:5.2f}", flush=True)
+    dest.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"saved {dest}")
+
+
+if __name__ == "__main__":
+    main()
