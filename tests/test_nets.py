@@ -29,6 +29,9 @@ INVARIANT = [("dcp", {"features": "ppf"}), ("dcp", {"features": "hist"}),
              ("rpmnet", {"features": "ppf"})]
 
 
+#: Every surrogate, and the RPMNet variant with attention (``context_heads``).
+VARIANTS = [("dcp", {}), ("rpmnet", {}), ("rpmnet", {"features": "hist+xyz", "context_heads": 2})]
+
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
@@ -211,10 +214,10 @@ def test_forward_shapes_dtype_and_proper_se3(name, kwargs):
     check_se3(H64, "H64", atol=1e-9)
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_cached_model_features_give_the_same_output(name):
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
+def test_cached_model_features_give_the_same_output(name, kwargs):
     source, model, _ = make_pairs(B=2)
-    net = small_net(name).eval()
+    net = small_net(name, **kwargs).eval()
     with torch.no_grad():
         features = net.encode_model(model)
         H_cached = net(source, model, model_features=features)
@@ -226,7 +229,8 @@ def test_cached_model_features_give_the_same_output(name):
 
 
 @pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("rpmnet", {}), *INVARIANT,
-                                            ("rpmnet", {"features": "hist+xyz"})])
+                                            ("rpmnet", {"features": "hist+xyz"}),
+                                            VARIANTS[-1]])
 def test_source_graph_of_X_serves_every_rigidly_moved_X_t(name, kwargs):
     source, model, _ = make_pairs(B=2)
     net = small_net(name, **kwargs).eval()
@@ -317,12 +321,22 @@ def test_bad_features_are_named():
         DCP(features="rgb")
     with pytest.raises(ValueError, match="'features' must be one of"):
         RPMNet(features="xyz")
+    with pytest.raises(ValueError, match="'context_heads' must be 0 or a divisor of 'feat_dim'"):
+        RPMNet(feat_dim=32, context_heads=3)
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_batch_elements_and_point_order_are_independent(name):
+def test_rpmnet_without_attention_keeps_its_config_and_weights():
+    """``context_heads=0`` adds no key and no parameter: the shipped checkpoints load as before."""
+    plain, attended = small_net("rpmnet"), small_net("rpmnet", context_heads=2)
+    assert "context_heads" not in plain.config() and attended.config()["context_heads"] == 2
+    assert not any(n.startswith("context.") for n, _ in plain.named_parameters())
+    assert any(n.startswith("context.") for n, _ in attended.named_parameters())
+
+
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
+def test_batch_elements_and_point_order_are_independent(name, kwargs):
     source, model, _ = make_pairs(B=2)
-    net = small_net(name).eval()
+    net = small_net(name, **kwargs).eval()
     g = torch.Generator().manual_seed(10)
     with torch.no_grad():
         H = net(source, model)
@@ -334,9 +348,9 @@ def test_batch_elements_and_point_order_are_independent(name):
     torch.testing.assert_close(H_perm, H, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_config_round_trip(name):
-    net = small_net(name)
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
+def test_config_round_trip(name, kwargs):
+    net = small_net(name, **kwargs)
     config = json.loads(json.dumps(net.config()))
     rebuilt = build_surrogate(name, **config)
     assert rebuilt.config() == net.config()
@@ -344,10 +358,10 @@ def test_config_round_trip(name):
     assert sum(p.numel() for p in build_surrogate(name).parameters()) < 300_000
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_every_parameter_gets_a_finite_nonzero_gradient(name):
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
+def test_every_parameter_gets_a_finite_nonzero_gradient(name, kwargs):
     source, model, H_true = make_pairs(B=2)
-    net = small_net(name).train()
+    net = small_net(name, **kwargs).train()
     surrogate_l1_loss(net(source, model), H_true, source).backward()
     for pname, p in net.named_parameters():
         assert p.grad is not None, pname
@@ -355,10 +369,10 @@ def test_every_parameter_gets_a_finite_nonzero_gradient(name):
         assert p.grad.abs().sum() > 0, pname
 
 
-@pytest.mark.parametrize("name", NETS)
-def test_overfits_one_batch(name):
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
+def test_overfits_one_batch(name, kwargs):
     source, model, H_true = make_pairs(B=4, N=64, M=128, seed=11)
-    net = small_net(name).train()
+    net = small_net(name, **kwargs).train()
     optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
     losses = []
     for _ in range(30):

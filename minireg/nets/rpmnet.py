@@ -13,6 +13,12 @@ point's fixed PPF histograms (:func:`~minireg.nets.common.ppf_histograms`, as DC
 after the pooling: an invariant descriptor that recognises a part at any rotation, beside the
 coordinates that let later iterations and reverse steps refine.
 
+Attention (``context_heads > 0``, not in RPM-Net): the local features see a patch of ``k``
+points, too little to tell the parts of a real object apart (on TUD-L, started at the true pose,
+one call of the local-feature network pulls the scan about 3.5 cm towards the model's centre: its
+matches are nearly uniform; ``tests/benchmarks/bench_first_step.py``). DCP's Transformer block
+between the features and the matching lets each feature attend to both clouds, as in DCP-v2.
+
 The source moves rigidly between iterations, so its neighbourhoods and point-pair features never
 change and the offsets and normals simply rotate; they are computed once per call. Earlier
 iterations run without gradients (RPM-Net detaches the transform between iterations, and the
@@ -45,6 +51,7 @@ from minireg.nets.common import (
     ppf_histograms,
     weighted_procrustes,
 )
+from minireg.nets.dcp import Transformer
 from minireg.nets.sinkhorn import sinkhorn_match
 
 FEATURES = ("ppf+xyz", "ppf", "hist+xyz")
@@ -52,10 +59,14 @@ FEATURES = ("ppf+xyz", "ppf", "hist+xyz")
 
 @dataclass(frozen=True)
 class RPMNetModelCache(ModelCache):
-    """Unit ``features (B, M, F)`` and the annealing net's pooled model half ``pool (B, C)``."""
+    """``features (B, M, F)`` (unit, or before the attention block with ``context_heads``), the
+    annealing net's pooled model half ``pool (B, C)`` and, with attention, the model's encoder
+    ``memory`` and decoder ``self_attended`` stage ``(B, M, F)`` (as :class:`DCPModelCache`)."""
 
     features: torch.Tensor
     pool: torch.Tensor
+    memory: torch.Tensor | None = None
+    self_attended: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -72,6 +83,7 @@ class PPFFeatures(nn.Module):
 
     With ``use_xyz=False`` only the (unsigned) PPF enter (4 channels): rotation-invariant features.
     With ``hist_dim > 0`` a per-point descriptor ``(B, N, hist_dim)`` joins the pooled features.
+    The output is not normalised: :class:`RPMNet` L2-normalises it, after its optional attention.
     """
 
     def __init__(self, feat_dim, use_xyz=True, hist_dim=0):
@@ -86,13 +98,13 @@ class PPFFeatures(nn.Module):
 
     def forward(self, xyz, offsets, ppf, hist=None):
         """``xyz (B, N, 3)``, ``offsets (B, N, k, 3)``, ``ppf (B, N, k, 4)``, ``hist (B, N, H)``
-        or None -> ``(B, N, F)`` unit."""
+        or None -> ``(B, N, F)``."""
         x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1) \
             if self.use_xyz else ppf
         pooled = F.relu(self.prepool(x).max(dim=2).values)  # (B, N, 2F)
         if hist is not None:
             pooled = torch.cat([pooled, hist], dim=-1)
-        return F.normalize(self.postpool(pooled), dim=-1)
+        return self.postpool(pooled)
 
 
 class AnnealingNet(nn.Module):
@@ -138,6 +150,10 @@ class RPMNet(Surrogate):
             matching features are rotation-invariant, for poses far from the identity) or
             ``"hist+xyz"`` (unsigned PPF with coordinates, plus fixed PPF histograms over the
             ``k`` nearest neighbours, whatever the radius).
+        context_heads: 0 (RPM-Net's local features) or the heads of one attention block, DCP's
+            Transformer of width ``F``, between the features and the matching: every point's
+            feature then sees the whole of its own cloud and of the other (not in RPM-Net; see
+            the module docstring).
     """
 
     model_cache_type = RPMNetModelCache
@@ -146,7 +162,7 @@ class RPMNet(Surrogate):
 
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
                  sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
-                 features="ppf+xyz"):
+                 features="ppf+xyz", context_heads=0):
         super().__init__()
         if features not in FEATURES:
             raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
@@ -160,6 +176,11 @@ class RPMNet(Surrogate):
             raise ValueError("'num_iter_train' and 'num_iter_eval' must be >= 1")
         if features != "ppf+xyz":  # the minireg-synth checkpoints' configs stay as they were
             self._config["features"] = features
+        if int(context_heads) < 0 or (context_heads and self._config["feat_dim"] % context_heads):
+            raise ValueError(f"'context_heads' must be 0 or a divisor of 'feat_dim' "
+                             f"({self._config['feat_dim']}), got {context_heads}")
+        if context_heads:  # likewise: configs without attention keep their keys
+            self._config["context_heads"] = int(context_heads)
         if self._config["k"] < 3:
             raise ValueError(f"'k' must be >= 3 for PCA normals, got {k}")
         self.k, self.coord_scale = self._config["k"], self._config["coord_scale"]
@@ -168,6 +189,9 @@ class RPMNet(Surrogate):
         self.features = PPFFeatures(self._config["feat_dim"], use_xyz=features != "ppf",
                                     hist_dim=8 * HIST_BINS if self.hist else 0)
         self.annealing = AnnealingNet(self._config["annealing_channels"])
+        feat_dim = self._config["feat_dim"]
+        self.context = Transformer(feat_dim, int(context_heads), 2 * feat_dim) \
+            if context_heads else None
 
     def config(self):
         """Constructor arguments as JSON types; ``RPMNet(**net.config())`` rebuilds the network."""
@@ -230,9 +254,13 @@ class RPMNet(Surrogate):
         check_cloud(model, "model", self.k, self._dtype())
         scaled = model * self.coord_scale
         offsets, graph = self._geometry(model)
-        return RPMNetModelCache(model=model,
-                                features=self.features(scaled, offsets, graph.ppf, graph.hist),
-                                pool=self.annealing.pool(scaled, 1))
+        features = self.features(scaled, offsets, graph.ppf, graph.hist)
+        pool = self.annealing.pool(scaled, 1)
+        if self.context is None:
+            return RPMNetModelCache(model=model, features=F.normalize(features, dim=-1), pool=pool)
+        return RPMNetModelCache(model=model, features=features, pool=pool,
+                                memory=self.context.encode(features),
+                                self_attended=self.context.decode_self(features))
 
     def forward(self, source, model, model_features=None, num_iter=None, source_graph=None,
                 return_matches=False):
@@ -284,11 +312,19 @@ class RPMNet(Surrogate):
                 B, N, k, 3)
         scaled = moved * self.coord_scale
         feats = self.features(scaled, moved_offsets, graph.ppf, graph.hist)  # (B, N, F)
+        model_feats = model_features.features
+        if self.context is not None:  # DCP-v2's residual update, in both directions
+            tf, cache = self.context, model_features
+            feats, model_feats = (feats + tf.decode_cross(tf.decode_self(feats), cache.memory),
+                                  model_feats + tf.decode_cross(cache.self_attended,
+                                                                tf.encode(feats)))
+            model_feats = F.normalize(model_feats, dim=-1)
+        feats = F.normalize(feats, dim=-1)
         beta, alpha = self.annealing(self.annealing.pool(scaled, 0), model_features.pool)
         # -beta (|f - g|^2 - alpha) = 2 beta f.g - beta (2 - alpha) for unit features
         log_alpha = torch.baddbmm((-beta * (2 - alpha))[:, None, None],
                                   (2 * beta)[:, None, None] * feats,
-                                  model_features.features.transpose(-1, -2))  # (B, N, M)
+                                  model_feats.transpose(-1, -2))  # (B, N, M)
         values = torch.cat([model, model.new_ones(*model.shape[:2], 1)], dim=-1)  # (B, M, 4)
         matched = sinkhorn_match(log_alpha, values, self._config["sinkhorn_iters"])
         weights = matched[..., 3]  # (B, N), match mass not sent to the slack column
