@@ -275,7 +275,9 @@ def build_parser():
                    help="start from this checkpoint's weights (same network config), fresh "
                         "optimiser")
     t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
-    t.add_argument("--resume", action="store_true")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last.pt (same settings; budgets may "
+                        "grow)")
     t.add_argument("--export", default=None,
                    help="checkpoint name (into minireg/checkpoints) or path to write at the end")
     t.set_defaults(check=functools.partial(_check_train, t))

@@ -194,6 +194,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         noise_state = state.get("noise_rng")
         _log_restored_batches(log, start_epoch, start_batch, config.batch_size * world)
+        _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
     elif config.init:
         load_init_weights(net, config.surrogate, config.init, device)
     wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
@@ -269,6 +270,30 @@ def _log_restored_batches(log, epoch, batches, pairs_per_batch):
         log["epochs"].append({"epoch": epoch + 1, "loss": None, "pairs": batches * pairs_per_batch,
                               "seconds": None, "pairs_per_s": None, "complete": False,
                               "restored": True})
+
+
+#: ``TrainConfig`` fields a resumed run may change (budgets and plumbing); any other change would
+#: make the resumed run a different experiment than the one its weights and log belong to.
+RESUMABLE_FIELDS = ("epochs", "max_minutes", "checkpoint_minutes", "num_workers", "init")
+
+
+def _log_resumed_config(log, config, path, epoch, batch):
+    """Keep ``log["config"]`` the config that ran last, and list in ``log["resumes"]`` what each
+    resume changed (``{field: [old, new]}``). A field missing from an older log counts as its
+    default. Raises ``ValueError`` naming ``path`` and the fields if a change is not in
+    :data:`RESUMABLE_FIELDS`."""
+    old, new = log["config"], _config_dict(config)
+    defaults = _config_dict(TrainConfig(surrogate=config.surrogate))
+    changed = {k: [old.get(k, defaults.get(k)), v] for k, v in new.items()
+               if old.get(k, defaults.get(k)) != v}
+    fixed = sorted(k for k in changed if k not in RESUMABLE_FIELDS)
+    if fixed:
+        raise ValueError(f"{path}: this run was trained with other {', '.join(fixed)} "
+                         f"({', '.join(f'{k}: {changed[k][0]!r}, now {changed[k][1]!r}' for k in fixed)})"
+                         f"; resume with the same settings or start a new run (--out)")
+    if changed:
+        log.setdefault("resumes", []).append({"epoch": epoch, "batch": batch, "changed": changed})
+        log["config"] = new
 
 
 def net_name(config_dict):

@@ -66,6 +66,29 @@ def test_train_logs_checkpoints_and_resumes(tmp_path):
     cfg3 = TrainConfig(surrogate="dcp", mode="diffusion", epochs=3, batch_size=4, net_kwargs=TINY_DCP)
     _, log3 = train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
     assert [e["epoch"] for e in log3["epochs"]] == [1, 2, 3]  # resumed, not restarted
+    # the log holds the config that ran last, and what the resume changed
+    assert log3["config"]["epochs"] == 3
+    assert log3["resumes"] == [{"epoch": 2, "batch": 0, "changed": {"epochs": [2, 3]}}]
+
+
+def test_a_resume_with_another_network_or_loss_is_refused_naming_the_fields(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", mode="diffusion", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    other = TrainConfig(surrogate="dcp", mode="diffusion", epochs=2, batch_size=4, lr=1e-4,
+                        net_kwargs=TINY_DCP, first_step_fraction=0.5)
+    with pytest.raises(ValueError, match=r"last\.pt: this run was trained with other "
+                                         r"first_step_fraction, lr \(first_step_fraction: 0\.0, "
+                                         r"now 0\.5, lr: 0\.001, now 0\.0001\)"):
+        train(other, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    # a log written before a field existed counts it as its default: such runs still resume
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    del state["log"]["config"]["first_step_fraction"]
+    torch.save(state, tmp_path / "last.pt")
+    _, log = train(TrainConfig(surrogate="dcp", mode="diffusion", epochs=2, batch_size=4,
+                               net_kwargs=TINY_DCP), _samples(8), out_dir=tmp_path, resume=True,
+                   progress=False, device="cpu")
+    assert log["resumes"] == [{"epoch": 1, "batch": 0, "changed": {"epochs": [1, 2]}}]
+    assert log["config"]["first_step_fraction"] == 0.0
 
 
 def _object_samples(n, n_objects=2, seed=0):
