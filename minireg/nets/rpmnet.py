@@ -13,11 +13,11 @@ point's fixed PPF histograms (:func:`~minireg.nets.common.ppf_histograms`, as DC
 after the pooling: an invariant descriptor that recognises a part at any rotation, beside the
 coordinates that let later iterations and reverse steps refine.
 
-Attention (``context_heads > 0``, not in RPM-Net): the local features see a patch of ``k``
-points, too little to tell the parts of a real object apart (on TUD-L, started at the true pose,
-one call of the local-feature network pulls the scan about 3.5 cm towards the model's centre: its
-matches are nearly uniform; ``tests/benchmarks/bench_first_step.py``). DCP's Transformer block
-between the features and the matching lets each feature attend to both clouds, as in DCP-v2.
+Attention (``context_heads > 0``, not in RPM-Net): DCP's Transformer block between the features
+and the matching, so that each feature attends to both clouds, as in DCP-v2. The TUD-L
+Diff-RPMNet uses it, with the matching loss at weight 1.0: on val it learned the fixed point
+(started at the true pose, it stays there) that the local-feature runs never learned
+(``docs/training.md``, ``tests/benchmarks/bench_near_pose.py``).
 
 The source moves rigidly between iterations, so its neighbourhoods and point-pair features never
 change and the offsets and normals simply rotate; they are computed once per call. Earlier
