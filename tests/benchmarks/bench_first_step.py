@@ -69,21 +69,29 @@ def _median(values):
     return float(torch.tensor(values).median())
 
 
+def at_true_pose(sample):
+    """``(X (1, N, 3), model (1, M, 3))``: the sample's scan moved to its true pose, and its model."""
+    source = torch.as_tensor(sample["source"], dtype=torch.float32)[None]
+    model = torch.as_tensor(sample["model"], dtype=torch.float32)[None]
+    return transform_points(torch.as_tensor(sample["H0"], dtype=torch.float32)[None], source), model
+
+
+def fixed_point_row(H, X, model):
+    """How far one estimate ``H (1, 4, 4)`` moves the scan ``X`` from its true pose: ``(rotation
+    deg, centroid cm, cos of the centroid move to the direction of the model centroid)``."""
+    moved = transform_points(H, X).mean(1) - X.mean(1)
+    centre = model.mean(1) - X.mean(1)
+    cos = torch.nn.functional.cosine_similarity(moved, centre).item()
+    return rotation_error_deg(H[0, :3, :3], torch.eye(3)).item(), 100 * moved.norm().item(), cos
+
+
 def fixed_point(net, samples):
-    """One call at the true pose, per sample: ``(rotation moved deg, centroid moved cm, cos to
-    the model centroid)``."""
+    """One call at the true pose, per sample: :func:`fixed_point_row`."""
     rows = []
     for s in samples:
-        source = torch.as_tensor(s["source"], dtype=torch.float32)[None]
-        model = torch.as_tensor(s["model"], dtype=torch.float32)[None]
-        X = transform_points(torch.as_tensor(s["H0"], dtype=torch.float32)[None], source)
+        X, model = at_true_pose(s)
         with torch.no_grad():
-            H = net(X, model, **net.reverse_kwargs(1))
-        moved = transform_points(H, X).mean(1) - X.mean(1)
-        centre = model.mean(1) - X.mean(1)
-        cos = torch.nn.functional.cosine_similarity(moved, centre).item()
-        rows.append((rotation_error_deg(H[0, :3, :3], torch.eye(3)).item(),
-                     100 * moved.norm().item(), cos))
+            rows.append(fixed_point_row(net(X, model, **net.reverse_kwargs(1)), X, model))
     return rows
 
 

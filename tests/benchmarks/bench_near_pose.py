@@ -17,7 +17,7 @@ whose strongest soft match lies within 1 cm of them (median over targets).
 ``--checkpoints``: trained checkpoints measured the same way on the same targets (``--steps 0``
 measures only them). Needs the render's train and val splits (``MINIREG_BOP_MODELS``). Results:
 ``results/near_pose_DATASET_val.json``, one entry per surrogate, kwargs and match weight, and the
-checkpoints under ``"checkpoints"``.
+checkpoints under ``"checkpoints"`` (``@COMMIT``: weights since replaced).
 """
 
 import argparse
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import torch
-from bench_first_step import _median, fixed_point
+from bench_first_step import _median, at_true_pose, fixed_point_row
 
 from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
@@ -38,28 +38,22 @@ from minireg.nets import build_surrogate
 from minireg.train import collate
 
 
-def match_hits(net, samples, radius=0.01):
-    """Per sample at the true pose: the fraction of scan points whose strongest soft match is a
+def measure(net, samples, radius=0.01):
+    """One call per sample at the true pose: the medians of how far it moves the scan
+    (:func:`fixed_point_row`) and of the fraction of scan points whose strongest soft match is a
     model point within ``radius`` metres of them."""
-    hits = []
+    net.eval()
+    rows, hits = [], []
     for s in samples:
-        source = torch.as_tensor(s["source"], dtype=torch.float32)[None]
-        model = torch.as_tensor(s["model"], dtype=torch.float32)[None]
-        X = transform_points(torch.as_tensor(s["H0"], dtype=torch.float32)[None], source)
+        X, model = at_true_pose(s)
         with torch.no_grad():
-            _, log_matches = net(X, model, return_matches=True, **net.reverse_kwargs(1))
+            H, log_matches = net(X, model, return_matches=True, **net.reverse_kwargs(1))
+        rows.append(fixed_point_row(H, X, model))
         best = model[0][log_matches[0].argmax(-1)]  # (N, 3)
         hits.append(((best - X[0]).norm(dim=-1) < radius).float().mean().item())
-    return hits
-
-
-def measure(net, samples):
-    net.eval()
-    rows = fixed_point(net, samples)
-    out = {"moved_deg": _median([r[0] for r in rows]), "moved_cm": _median([r[1] for r in rows]),
-           "hit_1cm": _median(match_hits(net, samples))}
     net.train()
-    return out
+    return {"moved_deg": _median([r[0] for r in rows]), "moved_cm": _median([r[1] for r in rows]),
+            "hit_1cm": _median(hits)}
 
 
 def run(args, train, val, t_max):
