@@ -34,6 +34,8 @@ except (ImportError, OSError) as _err:  # pragma: no cover - depends on the envi
     o3d = None
     _O3D_ERROR = _err
 
+#: How many model clouds a :class:`ClassicalMethod` keeps prepared between calls.
+MODEL_CACHE_SIZE = 8
 METHOD_NAMES = ("ICP", "ICP (point-to-plane)", "FGR", "FGR + ICP", "RANSAC", "RANSAC + ICP")
 
 
@@ -142,11 +144,11 @@ def _icp(source, model, init, max_dist, point_to_plane, config):
     return result.transformation
 
 
-def _ransac(source, model, config):
+def _ransac(source, model, model_fpfh, config):
     reg = o3d.pipelines.registration
     gate = config.inlier_gate
     result = reg.registration_ransac_based_on_feature_matching(
-        source, model, _fpfh(source, config), _fpfh(model, config), config.mutual_filter, gate,
+        source, model, _fpfh(source, config), model_fpfh, config.mutual_filter, gate,
         reg.TransformationEstimationPointToPoint(False), 3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(config.edge_length_check),
          reg.CorrespondenceCheckerBasedOnDistance(gate)],
@@ -154,13 +156,13 @@ def _ransac(source, model, config):
     return result.transformation
 
 
-def _fgr(source, model, config):
+def _fgr(source, model, model_fpfh, config):
     reg = o3d.pipelines.registration
     option = reg.FastGlobalRegistrationOption(  # absolute scale: the gate is in metres
         use_absolute_scale=True, maximum_correspondence_distance=config.inlier_gate,
         iteration_number=config.fgr_iterations)
     result = reg.registration_fgr_based_on_feature_matching(
-        source, model, _fpfh(source, config), _fpfh(model, config), option)
+        source, model, _fpfh(source, config), model_fpfh, option)
     return result.transformation
 
 
@@ -169,7 +171,9 @@ class ClassicalMethod(RegistrationMethod):
     """One classical baseline as a :class:`~minireg.methods.RegistrationMethod`.
 
     It takes stacks (looped pair by pair) but has no ``batched`` flag: the harness times it per
-    pair (latency).
+    pair (latency). Like :class:`~minireg.inference.Registrar`, it keeps what it computes from a
+    model cloud alone (down-sampled cloud, normals, FPFH) for the last :data:`MODEL_CACHE_SIZE`
+    objects: a known object's model is the same cloud for every scan of it.
 
     Attributes:
         name: display name (a Table 1 row).
@@ -182,6 +186,22 @@ class ClassicalMethod(RegistrationMethod):
     global_step: str | None
     icp: str | None
     config: BaselineConfig = field(default_factory=BaselineConfig)
+    _model_clouds: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def _prepared_model(self, model):
+        """``(cloud, fpfh)`` of ``model (M, 3)`` (fpfh ``None`` without a global step), cached."""
+        if not isinstance(model, torch.Tensor):
+            _to_cloud(model, "model", self.config)  # raises the error that names it
+        key = (model.data_ptr(), tuple(model.shape), model.dtype, model.device)
+        hit = self._model_clouds.get(key)
+        if hit is not None and torch.equal(hit[0], model):
+            return hit[1:]
+        cloud = _to_cloud(model, "model", self.config)
+        fpfh = _fpfh(cloud, self.config) if self.global_step is not None else None
+        self._model_clouds[key] = (model.detach().clone(), cloud, fpfh)
+        while len(self._model_clouds) > MODEL_CACHE_SIZE:
+            self._model_clouds.pop(next(iter(self._model_clouds)))  # the oldest entry
+        return cloud, fpfh
 
     def __call__(self, source, model):
         """Register ``source`` onto ``model`` (the convention of
@@ -197,13 +217,14 @@ class ClassicalMethod(RegistrationMethod):
         if source.dim() == 3:
             return torch.stack([self(s, m) for s, m in zip(source, model, strict=True)])
         cfg = self.config
-        src, mdl = _to_cloud(source, "source", cfg), _to_cloud(model, "model", cfg)
+        src = _to_cloud(source, "source", cfg)
+        mdl, mdl_fpfh = self._prepared_model(model)
         o3d.utility.random.seed(cfg.seed)
         H = np.eye(4)
         if self.global_step == "ransac":
-            H = _ransac(src, mdl, cfg)
+            H = _ransac(src, mdl, mdl_fpfh, cfg)
         elif self.global_step == "fgr":
-            H = _fgr(src, mdl, cfg)
+            H = _fgr(src, mdl, mdl_fpfh, cfg)
         elif self.global_step is not None:
             raise ValueError(f"{self.name}: unknown global_step {self.global_step!r}")
         if self.icp is not None:

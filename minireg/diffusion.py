@@ -202,7 +202,7 @@ def reverse_step(surrogate_pred, H_t, t, schedule, deterministic=True, generator
 
 
 def register(surrogate, source, model, schedule, steps=None, return_trajectory=False,
-             options=None, surrogate_kwargs=None):
+             options=None, surrogate_kwargs=None, model_features=None):
     """Register ``source`` to ``model`` by the reverse process from the identity (Alg. 2).
 
     Args:
@@ -221,6 +221,9 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
             scale, autograd); default ``ReverseOptions()``: the deterministic mean, no autograd.
         surrogate_kwargs: keyword arguments for every surrogate call; default: a Surrogate's
             ``reverse_kwargs(steps)`` (e.g. RPMNet's ``num_iter``).
+        model_features: a Surrogate's ``encode_model(model)`` computed beforehand (e.g. kept per
+            object across scans, as :class:`~minireg.inference.Registrar` does); the surrogate
+            checks that it belongs to ``model``. Default: encoded here, once.
     Returns:
         ``(B, 4, 4)`` estimated ``H_0``, or ``(H_0, trajectory)``.
     """
@@ -236,7 +239,8 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
         kwargs = {}
         if isinstance(surrogate, Surrogate):
             kwargs = surrogate.reverse_kwargs(schedule.T) if surrogate_kwargs is None else {}
-            kwargs["model_features"] = surrogate.encode_model(model)
+            kwargs["model_features"] = (surrogate.encode_model(model) if model_features is None
+                                        else model_features)
             kwargs["source_graph"] = surrogate.encode_source(source)  # X_t = H_t X: rigid motion
         kwargs.update(surrogate_kwargs or {})
         trajectory = [H]

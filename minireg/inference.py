@@ -7,6 +7,7 @@ T_model_from_source``, single pairs or stacks), the interface the classical base
 import json
 import numbers
 import pickle
+from collections import OrderedDict
 from dataclasses import asdict
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import torch
 from .diffusion import DiffusionConfig, ReverseOptions, register
 from .methods import RegistrationMethod
 from .nets import build_surrogate
+from .nets.base import Surrogate
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 #: The Table 1 / Table 2 recipes, now in :mod:`minireg.experiments`; still importable from here.
@@ -39,13 +41,22 @@ class Registrar(RegistrationMethod):
             (the points a network was trained with; stored clouds are already random draws).
         surrogate_kwargs: passed to every network call; by default the network's
             ``reverse_kwargs(steps)`` (:class:`~minireg.nets.base.Surrogate`).
+        model_cache_size: how many encoded model clouds to keep between calls (0: none). The
+            model of a known object is the same cloud for every scan of it, so its encoding
+            (``net.encode_model``: graph, normals, point-pair features, attention memory) is
+            computed once per object, as a deployed pose estimator would. A cached encoding is
+            reused only for a cloud with equal values and while the network's weights are
+            unchanged (no optimiser step or ``load_state_dict`` since); results are identical.
     """
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
 
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
-                 n_model=None, surrogate_kwargs=None):
+                 n_model=None, surrogate_kwargs=None, model_cache_size=8):
         _check_count(steps, "steps")
+        if isinstance(model_cache_size, bool) or not isinstance(model_cache_size, numbers.Integral) \
+                or model_cache_size < 0:
+            raise ValueError(f"'model_cache_size' must be an integer >= 0, got {model_cache_size!r}")
         for name, n in (("n_source", n_source), ("n_model", n_model)):
             if n is not None:
                 _check_count(n, name)
@@ -57,6 +68,27 @@ class Registrar(RegistrationMethod):
         self.deterministic = deterministic
         self.generator = torch.Generator().manual_seed(seed)
         self.schedule = self.diffusion.inference_schedule(steps)
+        self.model_cache_size = model_cache_size
+        self._model_caches = OrderedDict()  # lookup key -> (copy of the cloud, weights, cache)
+
+    def encoded_model(self, model):
+        """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""
+        if not (self.model_cache_size and isinstance(self.net, Surrogate)):
+            return None  # register() encodes it itself
+        weights = _weights_version(self.net)
+        if weights is None:
+            return None
+        key = (model.data_ptr(), tuple(model.shape), model.dtype, model.device)
+        hit = self._model_caches.get(key)
+        if hit is not None and hit[1] == weights and torch.equal(hit[0], model):
+            self._model_caches.move_to_end(key)
+            return hit[2]
+        with torch.inference_mode():
+            encoded = self.net.encode_model(model)
+        self._model_caches[key] = (model.clone(), weights, encoded)
+        while len(self._model_caches) > self.model_cache_size:
+            self._model_caches.popitem(last=False)
+        return encoded
 
     def __call__(self, source, model, return_trajectory=False):
         p = next(self.net.parameters())
@@ -70,10 +102,20 @@ class Registrar(RegistrationMethod):
         source, model = source[:, :self.n_source], model[:, :self.n_model]
         options = ReverseOptions(self.deterministic, self.generator, self.diffusion)
         out = register(self.net, source, model, self.schedule, return_trajectory=return_trajectory,
-                       options=options, surrogate_kwargs=self.surrogate_kwargs)
+                       options=options, surrogate_kwargs=self.surrogate_kwargs,
+                       model_features=self.encoded_model(model))
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out
+
+
+def _weights_version(net):
+    """The version counters of ``net``'s parameters and buffers: any in-place update (an optimiser
+    step, ``load_state_dict``) changes them. ``None`` if a tensor has none (an inference tensor)."""
+    try:
+        return tuple(t._version for t in net.state_dict(keep_vars=True).values())
+    except RuntimeError:
+        return None
 
 
 def _check_count(value, name):

@@ -94,6 +94,31 @@ def test_interface(pair):
         icp(bad, model)
 
 
+def test_model_cloud_is_prepared_once_per_object(pair, monkeypatch):
+    """The model's cloud, normals and FPFH are kept between calls; the poses do not change (RANSAC
+    is left out of that comparison: its threads can pick another winner, docs/metrics.md)."""
+    source, model, _ = pair
+    repeatable = [name for name in classical_methods() if not name.startswith("RANSAC")]
+    fresh = {name: ClassicalMethod(m.name, m.global_step, m.icp)(source, model)
+             for name, m in classical_methods().items() if name in repeatable}
+    prepared = []
+    to_cloud = baselines._to_cloud
+    monkeypatch.setattr(baselines, "_to_cloud",
+                        lambda points, name, config: prepared.append(name) or to_cloud(points, name,
+                                                                                            config))
+    for name, method in classical_methods().items():
+        for _ in range(2):
+            H = method(source, model)
+            if name in repeatable:
+                torch.testing.assert_close(H, fresh[name], msg=name)
+    assert prepared.count("model") == 6 and prepared.count("source") == 12
+    ransac = classical_methods()["RANSAC"]
+    other = model[torch.randperm(len(model), generator=torch.Generator().manual_seed(1))]
+    for cloud in (model, other, model * 1.0):  # another object; an equal copy is another tensor
+        ransac(source, cloud)
+    assert len(ransac._model_clouds) == 3 and prepared.count("model") == 9
+
+
 def test_config_is_frozen():
     with pytest.raises(AttributeError):
         BaselineConfig().inlier_gate = 0.01

@@ -100,6 +100,65 @@ def test_registrar_rejects_bad_point_counts():
         Registrar(tiny_net(), n_model=0)
 
 
+# ---------------------------------------------------------------- the per-object model cache
+
+
+def counting(net):
+    """``net`` with a counter of its ``encode_model`` calls (``net.encodings``)."""
+    net.encodings = 0
+    encode = net.encode_model
+
+    def encode_model(model):
+        net.encodings += 1
+        return encode(model)
+
+    net.encode_model = encode_model
+    return net
+
+
+@pytest.mark.parametrize("name", ["dcp", "rpmnet"])
+def test_model_cache_encodes_each_object_once_and_changes_nothing(name):
+    torch.manual_seed(0)
+    kwargs = TINY_DCP if name == "dcp" else {}
+    net = counting(build_surrogate(name, **kwargs).eval())
+    cached, uncached = Registrar(net, steps=3), Registrar(net, steps=3, model_cache_size=0)
+    sources, models = pair(B=3, N=48)
+    for _ in range(2):
+        for source, model in zip(sources, models, strict=True):
+            assert torch.equal(cached(source, model), uncached(source, model))
+    assert net.encodings == 3 + 6  # the cached Registrar: once per object; the other every call
+
+
+def test_model_cache_sees_a_changed_cloud_and_changed_weights():
+    source, model = pair(B=1)
+    net = counting(tiny_net())
+    reg = Registrar(net, steps=2)
+    reg(source, model)
+    model.mul_(1.1)  # the same tensor, changed in place
+    assert torch.equal(reg(source, model), Registrar(tiny_net(), steps=2)(source, model))
+    other = build_surrogate("dcp", **TINY_DCP)
+    net.load_state_dict(other.state_dict())  # new weights in the same network
+    assert torch.equal(reg(source, model), Registrar(other.eval(), steps=2)(source, model))
+    assert net.encodings == 3
+
+
+def test_model_cache_keeps_the_latest_objects():
+    sources, models = pair(B=4)
+    net = counting(tiny_net())
+    reg = Registrar(net, steps=1, model_cache_size=2)
+    for i in (0, 1, 2, 0):  # 0 was evicted by 2
+        reg(sources[i], models[i])
+    assert net.encodings == 4 and len(reg._model_caches) == 2
+    reg(sources[2], models[2])
+    assert net.encodings == 4
+
+
+@pytest.mark.parametrize("size", [-1, 1.5, True, "8"])
+def test_registrar_rejects_a_bad_model_cache_size(size):
+    with pytest.raises(ValueError, match="'model_cache_size' must be an integer >= 0"):
+        Registrar(tiny_net(), model_cache_size=size)
+
+
 # ---------------------------------------------------------------- clouds not in metres
 
 
