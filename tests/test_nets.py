@@ -333,6 +333,18 @@ def test_rpmnet_without_attention_keeps_its_config_and_weights():
     assert any(n.startswith("context.") for n, _ in attended.named_parameters())
 
 
+def test_rpmnet_inner_iterations_inside_the_reverse_process():
+    """``num_iter_reverse`` (a per-checkpoint setting) replaces ``num_iter_train`` inside a
+    several-step reverse process only; without it the config has no such key."""
+    default, chosen = RPMNet(num_iter_train=2), RPMNet(num_iter_train=2, num_iter_reverse=3)
+    assert "num_iter_reverse" not in default.config()
+    assert RPMNet(**chosen.config()).config() == chosen.config()
+    assert default.reverse_kwargs(5) == {"num_iter": 2} and chosen.reverse_kwargs(5) == {"num_iter": 3}
+    assert default.reverse_kwargs(1) == chosen.reverse_kwargs(1) == {}  # one call: num_iter_eval
+    with pytest.raises(ValueError, match="'num_iter_reverse' must be None or >= 1, got 0"):
+        RPMNet(num_iter_reverse=0)
+
+
 @pytest.mark.parametrize(("name", "kwargs"), VARIANTS)
 def test_batch_elements_and_point_order_are_independent(name, kwargs):
     source, model, _ = make_pairs(B=2)

@@ -145,6 +145,8 @@ class RPMNet(Surrogate):
         sinkhorn_iters: Sinkhorn rounds per inner iteration (paper: 5).
         num_iter_train: inner iterations in training mode (paper: 2).
         num_iter_eval: inner iterations in eval mode (paper: 5).
+        num_iter_reverse: inner iterations per call inside a reverse process of several steps
+            (``None``: ``num_iter_train``); see :meth:`reverse_kwargs`.
         coord_scale: factor (1/metres) applied to coordinates before the feature networks.
         features: ``"ppf+xyz"`` (RPM-Net's early fusion), ``"ppf"`` (unsigned PPF only: the
             matching features are rotation-invariant, for poses far from the identity) or
@@ -162,7 +164,7 @@ class RPMNet(Surrogate):
 
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
                  sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
-                 features="ppf+xyz", context_heads=0):
+                 features="ppf+xyz", context_heads=0, num_iter_reverse=None):
         super().__init__()
         if features not in FEATURES:
             raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
@@ -174,6 +176,10 @@ class RPMNet(Surrogate):
                         "coord_scale": float(coord_scale)}
         if min(self._config["num_iter_train"], self._config["num_iter_eval"]) < 1:
             raise ValueError("'num_iter_train' and 'num_iter_eval' must be >= 1")
+        if num_iter_reverse is not None:  # configs without it keep their keys
+            if int(num_iter_reverse) < 1:
+                raise ValueError(f"'num_iter_reverse' must be None or >= 1, got {num_iter_reverse}")
+            self._config["num_iter_reverse"] = int(num_iter_reverse)
         if features != "ppf+xyz":  # the minireg-synth checkpoints' configs stay as they were
             self._config["features"] = features
         if int(context_heads) < 0 or (context_heads and self._config["feat_dim"] % context_heads):
@@ -201,11 +207,15 @@ class RPMNet(Surrogate):
         """Inner iterations per call inside a ``steps``-step reverse process.
 
         RPM-Net iterates internally (``num_iter_eval`` times at test time). Inside the reverse
-        process, whose steps already iterate, it runs ``num_iter_train`` per step: chosen on the
-        validation render (``bench_ablation.py --split val``; results in
-        ``tests/benchmarks/results/``). A one-step registration keeps ``num_iter_eval``.
+        process, whose steps already iterate, it runs ``num_iter_reverse`` per step, by default
+        ``num_iter_train``: chosen on minireg-synth's validation render (``bench_ablation.py
+        --split val``; results in ``tests/benchmarks/results/``). A checkpoint may store its own,
+        chosen on its dataset's val split (``bench_first_step.py --num-iter``). A one-step
+        registration keeps ``num_iter_eval``.
         """
-        return {"num_iter": self._config["num_iter_train"]} if steps > 1 else {}
+        if steps <= 1:
+            return {}
+        return {"num_iter": self._config.get("num_iter_reverse", self._config["num_iter_train"])}
 
     def _dtype(self):
         return self.features.prepool[0].weight.dtype

@@ -11,12 +11,19 @@ On a render's **val** split (never test: choices are made here), for each checkp
   estimate is pulled towards the middle of the complete model).
 * **reverse process**: ``--steps`` reverse steps (Alg. 2), the row ``minireg eval`` reports.
 
+Each row also holds the three per object (``by_object``; printed with ``--by-object``).
+
     python tests/benchmarks/bench_first_step.py [--dataset tudl|lmo] [--per-object 30]
         [--steps 5] [--checkpoints PATH ...] [--beta-scale 1 2 4 8] [--tag TEXT] [--out FILE]
+        [--by-object] [--num-iter 2 3 5]
 
 ``--beta-scale``: RPMNet checkpoints are also run with their predicted inverse temperature beta
 multiplied by each factor (sharper soft matches), a row each: does sharper matching remove a
 fixed point's pull towards the model's centre?
+
+``--num-iter``: RPMNet checkpoints are also run with that many inner iterations per reverse step
+(``RPMNet.reverse_kwargs``; the one-step call keeps ``num_iter_eval``), a row each: the setting a
+checkpoint may store as ``num_iter_reverse``.
 
 Default checkpoints: the dataset's shipped folder (``minireg/checkpoints/DATASET/*.pt``). Needs
 the render's val split (``MINIREG_BOP_MODELS``). Rows are named ``folder/file.pt`` (``@TAG`` with
@@ -53,16 +60,20 @@ class ScaledAnnealing(torch.nn.Module):
         return self.scale * beta, alpha
 
 
-def _variants(path, scales, tag=None):
-    """``(label, net, diffusion)`` for a checkpoint, and its beta-scaled copies for RPMNet."""
+def _variants(path, scales, iters, tag=None):
+    """``(label, net, diffusion, reverse kwargs)`` for a checkpoint, and for RPMNet its
+    beta-scaled copies and its runs with other inner iterations per reverse step."""
     label = f"{Path(path).parent.name}/{Path(path).name}" + (f"@{tag}" if tag else "")
     net, diffusion, _ = load_checkpoint(path)
-    yield label, net, diffusion
-    for scale in scales if hasattr(net, "annealing") else ():
+    yield label, net, diffusion, None
+    rpmnet = hasattr(net, "annealing")
+    for scale in scales if rpmnet else ():
         if scale != 1:
             scaled, _, _ = load_checkpoint(path)
             scaled.annealing = ScaledAnnealing(scaled.annealing, scale)
-            yield f"{label} beta x{scale:g}", scaled, diffusion
+            yield f"{label} beta x{scale:g}", scaled, diffusion, None
+    for n in iters if rpmnet else ():
+        yield f"{label} num_iter {n}", net, diffusion, {"num_iter": n}
 
 
 def _median(values):
@@ -95,10 +106,10 @@ def fixed_point(net, samples):
     return rows
 
 
-def reverse(net, diffusion, samples, steps):
+def reverse(net, diffusion, samples, steps, surrogate_kwargs=None):
     """``(rotation errors deg, translation errors cm)`` of a ``steps``-step registration per
     sample; a prediction that is not a pose counts as 180 deg and 100 cm."""
-    registrar = Registrar(net, diffusion, steps=steps)
+    registrar = Registrar(net, diffusion, steps=steps, surrogate_kwargs=surrogate_kwargs)
     re, te = [], []
     with torch.no_grad():
         for s in samples:
@@ -107,6 +118,30 @@ def reverse(net, diffusion, samples, steps):
             re.append(r if math.isfinite(r) else 180.0)
             te.append(t if math.isfinite(t) else 100.0)
     return re, te
+
+
+def _fixed_summary(fixed):
+    return {"moved_deg": _median([r[0] for r in fixed]), "moved_cm": _median([r[1] for r in fixed]),
+            "cos_to_model_centre": _median([r[2] for r in fixed])}
+
+
+def _row(first, fixed, rev, keep=None):
+    """The row's three summaries over the samples ``keep`` (indices; default all)."""
+    keep = range(len(fixed)) if keep is None else keep
+
+    def pick(errors):
+        return [[e[i] for i in keep] for e in errors]
+
+    return {"first_step": _summary(*pick(first)), "fixed_point": _fixed_summary(pick([fixed])[0]),
+            "reverse": _summary(*pick(rev))}
+
+
+def _line(label, row):
+    f, x, r = row["first_step"], row["fixed_point"], row["reverse"]
+    return (f"{label:30s} | {f['5deg']:.2f} {f['30deg']:.2f} {f['median_deg']:6.1f} "
+            f"{f['median_cm']:5.2f} | {x['moved_deg']:5.1f} {x['moved_cm']:4.2f} "
+            f"{x['cos_to_model_centre']:5.2f} | {r['5deg']:.2f} {r['30deg']:.2f} "
+            f"{r['median_deg']:6.1f} {r['1cm']:.2f} {r['median_cm']:5.2f}")
 
 
 def _summary(re, te):
@@ -124,6 +159,8 @@ def main():
     ap.add_argument("--beta-scale", nargs="+", type=float, default=[])
     ap.add_argument("--tag", default=None)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--num-iter", nargs="+", type=int, default=[])
+    ap.add_argument("--by-object", action="store_true", help="also print each object's row")
     args = ap.parse_args()
     torch.set_num_threads(1)
     paths = args.checkpoints or sorted(str(p) for p in (CHECKPOINT_DIR / args.dataset).glob("*.pt"))
@@ -138,19 +175,20 @@ def main():
     print(f"{out['data']}: {len(samples)} targets ({args.per_object} per object)")
     print(f"{'checkpoint':30s} | first step: 5deg <30deg median-deg median-cm | fixed point: "
           f"deg cm cos | {args.steps} steps: 5deg <30deg median-deg 1cm median-cm")
-    for label, net, diffusion in (v for p in paths for v in _variants(p, args.beta_scale, args.tag)):
+    variants = (v for p in paths for v in _variants(p, args.beta_scale, args.num_iter, args.tag))
+    for label, net, diffusion, kwargs in variants:
         fixed = fixed_point(net, samples)
-        row = {"first_step": _summary(*reverse(net, diffusion, samples, 1)),
-               "fixed_point": {"moved_deg": _median([r[0] for r in fixed]),
-                               "moved_cm": _median([r[1] for r in fixed]),
-                               "cos_to_model_centre": _median([r[2] for r in fixed])},
-               "reverse": _summary(*reverse(net, diffusion, samples, args.steps))}
+        first = reverse(net, diffusion, samples, 1)
+        rev = reverse(net, diffusion, samples, args.steps, kwargs)
+        row = _row(first, fixed, rev)
+        objects = sorted({s["obj_id"] for s in samples})
+        row["by_object"] = {str(o): _row(first, fixed, rev, [i for i, s in enumerate(samples)
+                                                             if s["obj_id"] == o])
+                            for o in objects}
         out["checkpoints"][label] = row
-        f, x, r = row["first_step"], row["fixed_point"], row["reverse"]
-        print(f"{label:30s} | {f['5deg']:.2f} {f['30deg']:.2f} {f['median_deg']:6.1f} "
-              f"{f['median_cm']:5.2f} | {x['moved_deg']:5.1f} {x['moved_cm']:4.2f} "
-              f"{x['cos_to_model_centre']:5.2f} | {r['5deg']:.2f} {r['30deg']:.2f} "
-              f"{r['median_deg']:6.1f} {r['1cm']:.2f} {r['median_cm']:5.2f}", flush=True)
+        print(_line(label, row), flush=True)
+        for o in objects if args.by_object else ():
+            print(_line(f"  obj {o}", row["by_object"][str(o)]), flush=True)
     dest.write_text(json.dumps(out, indent=1) + "\n")
     print(f"saved {dest}")
 
