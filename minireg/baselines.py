@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .cloud_cache import CloudCache
 from .methods import RegistrationMethod
 
 try:  # Open3D's import fails with ImportError, or OSError when libusb-1.0 is missing.
@@ -186,22 +187,18 @@ class ClassicalMethod(RegistrationMethod):
     global_step: str | None
     icp: str | None
     config: BaselineConfig = field(default_factory=BaselineConfig)
-    _model_clouds: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _model_clouds: CloudCache = field(default_factory=lambda: CloudCache(MODEL_CACHE_SIZE),
+                                      init=False, repr=False, compare=False)
 
     def _prepared_model(self, model):
         """``(cloud, fpfh)`` of ``model (M, 3)`` (fpfh ``None`` without a global step), cached."""
         if not isinstance(model, torch.Tensor):
             _to_cloud(model, "model", self.config)  # raises the error that names it
-        key = (model.data_ptr(), tuple(model.shape), model.dtype, model.device)
-        hit = self._model_clouds.get(key)
-        if hit is not None and torch.equal(hit[0], model):
-            return hit[1:]
+        return self._model_clouds.get(model, self._prepare_model)
+
+    def _prepare_model(self, model):
         cloud = _to_cloud(model, "model", self.config)
-        fpfh = _fpfh(cloud, self.config) if self.global_step is not None else None
-        self._model_clouds[key] = (model.detach().clone(), cloud, fpfh)
-        while len(self._model_clouds) > MODEL_CACHE_SIZE:
-            self._model_clouds.pop(next(iter(self._model_clouds)))  # the oldest entry
-        return cloud, fpfh
+        return cloud, _fpfh(cloud, self.config) if self.global_step is not None else None
 
     def __call__(self, source, model):
         """Register ``source`` onto ``model`` (the convention of

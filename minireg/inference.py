@@ -7,12 +7,12 @@ T_model_from_source``, single pairs or stacks), the interface the classical base
 import json
 import numbers
 import pickle
-from collections import OrderedDict
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
+from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
 from .methods import RegistrationMethod
 from .nets import build_surrogate
@@ -69,7 +69,7 @@ class Registrar(RegistrationMethod):
         self.generator = torch.Generator().manual_seed(seed)
         self.schedule = self.diffusion.inference_schedule(steps)
         self.model_cache_size = model_cache_size
-        self._model_caches = OrderedDict()  # lookup key -> (copy of the cloud, weights, cache)
+        self._model_caches = CloudCache(model_cache_size)
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""
@@ -78,17 +78,11 @@ class Registrar(RegistrationMethod):
         weights = _weights_version(self.net)
         if weights is None:
             return None
-        key = (model.data_ptr(), tuple(model.shape), model.dtype, model.device)
-        hit = self._model_caches.get(key)
-        if hit is not None and hit[1] == weights and torch.equal(hit[0], model):
-            self._model_caches.move_to_end(key)
-            return hit[2]
+        return self._model_caches.get(model, self._encode, version=weights)
+
+    def _encode(self, model):
         with torch.inference_mode():
-            encoded = self.net.encode_model(model)
-        self._model_caches[key] = (model.clone(), weights, encoded)
-        while len(self._model_caches) > self.model_cache_size:
-            self._model_caches.popitem(last=False)
-        return encoded
+            return self.net.encode_model(model)
 
     def __call__(self, source, model, return_trajectory=False):
         p = next(self.net.parameters())

@@ -176,9 +176,11 @@ def main():
     print(f"{'checkpoint':30s} | first step: 5deg <30deg median-deg median-cm | fixed point: "
           f"deg cm cos | {args.steps} steps: 5deg <30deg median-deg 1cm median-cm")
     variants = (v for p in paths for v in _variants(p, args.beta_scale, args.num_iter, args.tag))
+    one_call = {}  # id(net) -> (fixed point, first step): --num-iter rows share their network's
     for label, net, diffusion, kwargs in variants:
-        fixed = fixed_point(net, samples)
-        first = reverse(net, diffusion, samples, 1)
+        if id(net) not in one_call:
+            one_call[id(net)] = fixed_point(net, samples), reverse(net, diffusion, samples, 1)
+        fixed, first = one_call[id(net)]
         rev = reverse(net, diffusion, samples, args.steps, kwargs)
         row = _row(first, fixed, rev)
         objects = sorted({s["obj_id"] for s in samples})
