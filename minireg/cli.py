@@ -65,8 +65,17 @@ def cmd_train(args):
     samples, _ = _samples(dataset, None if render else args.data, split, args.limit, args.seed,
                           flag="--data")
     from .data.dataset import Augment, PairDataset
+    from .data.datasets import repeat_objects
 
-    dataset = PairDataset(samples, n_source=args.n_source, n_model=args.n_model,
+    listed = samples
+    if args.repeat_object:
+        try:
+            listed = repeat_objects(samples, dict(args.repeat_object))
+        except ValueError as e:
+            raise SystemExit(f"--repeat-object: {e}") from None
+        print(f"--repeat-object {dict(args.repeat_object)}: {len(samples)} pairs listed as "
+              f"{len(listed)}")
+    dataset = PairDataset(listed, n_source=args.n_source, n_model=args.n_model,
                           augment=None if args.no_augment else Augment(), seed=args.seed)
     print(f"training {args.surrogate} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
     net, log = train(config, dataset, out_dir=args.out, resume=args.resume)
@@ -81,6 +90,8 @@ def _export(args, net, config, log, samples, split):
 
     path = export_path(args.export)
     data = {"dataset": args.data, "split": split, "pairs": len(samples)}
+    if args.repeat_object:
+        data["repeat_objects"] = {str(o): k for o, k in args.repeat_object}
     points = {"n_source": args.n_source, "n_model": args.n_model}
     export_checkpoint(path, net, config, log, data, points, shlex.join(["minireg", *sys.argv[1:]]))
     print(f"wrote {path} and its card {path.with_suffix('.json').name}")

@@ -58,6 +58,19 @@ def unit_fraction(text):
     return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
 
 
+def object_copies(text):
+    """``OBJ=K``: an object id >= 1 and a number of copies >= 1, as ``(obj, K)``."""
+    obj, sep, copies = text.partition("=")
+    try:
+        pair = (int(obj), int(copies)) if sep else None
+    except ValueError:
+        pair = None
+    if pair is None or min(pair) < 1:
+        raise argparse.ArgumentTypeError(f"must be OBJ=K with an object id and a count >= 1, "
+                                         f"e.g. 2=2, got {text!r}")
+    return pair
+
+
 def json_object(text):
     """A JSON object (``dict``), e.g. ``'{"emb_dims": 64}'``."""
     try:
@@ -261,6 +274,8 @@ def build_parser():
                    help="source points per training pair (a fresh random subset each epoch)")
     t.add_argument("--n-model", type=positive_int, default=None,
                    help="model points per training pair")
+    t.add_argument("--repeat-object", type=object_copies, action="append", default=None,
+                   metavar="OBJ=K", help="list object OBJ's pairs K times per epoch (repeatable)")
     t.add_argument("--no-augment", action="store_true")
     t.add_argument("--share-models", action="store_true",
                    help="encode each object's model cloud once per batch (same gradients, faster)")

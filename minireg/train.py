@@ -64,7 +64,8 @@ class TrainConfig:
     #: the uniform draw leaves most of the rotation to undo in few pairs, and that first step is
     #: where a reverse process on poses far from the identity fails (``docs/training.md``).
     first_step_fraction: float = 0.0
-    #: Start from these weights (a shipped checkpoint or a run's ``last.pt``; same network config)
+    #: Start from these weights (a shipped checkpoint or a run's ``last.pt``; same network config,
+    #: up to the surrogate's ``weightless_options``)
     #: with a fresh optimiser; ignored when ``resume`` finds a ``last.pt`` of this run.
     init: str | None = None
 
@@ -147,9 +148,11 @@ def load_init_weights(net, surrogate, path, device="cpu"):
     if not isinstance(state, dict) or "state_dict" not in state or "net_config" not in state:
         raise ValueError(f"init {path}: not a minireg checkpoint or run state (no weights/config)")
     name, stored = str(state.get("net", "")).lower(), state["net_config"]
-    if name != surrogate.lower() or stored != net.config():
+    ours = net.config()
+    differ = {key for key in stored.keys() | ours.keys() if stored.get(key) != ours.get(key)}
+    if name != surrogate.lower() or differ - set(net.weightless_options):
         raise ValueError(f"init {path}: holds {name}({stored}), this run trains "
-                         f"{surrogate.lower()}({net.config()})")
+                         f"{surrogate.lower()}({ours})")
     net.load_state_dict(state["state_dict"])
 
 

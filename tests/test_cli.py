@@ -37,6 +37,14 @@ def test_first_step_fraction_and_init_flags(tmp_path, capsys):
                                      capsys)
 
 
+def test_repeat_object_flag(capsys):
+    args = build_parser().parse_args(["train", "--repeat-object", "2=2", "--repeat-object", "3=4"])
+    assert dict(args.repeat_object) == {2: 2, 3: 4}
+    assert build_parser().parse_args(["train"]).repeat_object is None
+    for bad in ("2", "2=0", "frog=2", "2=x"):
+        assert "OBJ=K" in _rejected(["train", "--repeat-object", bad], capsys)
+
+
 def test_a_stored_config_names_its_surrogate_under_either_key():
     from minireg.train import TrainConfig, _config_dict, net_name
 

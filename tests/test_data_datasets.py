@@ -2,7 +2,7 @@
 
 import pytest
 
-from minireg.data.datasets import DATASETS, first_per_object, get_dataset
+from minireg.data.datasets import DATASETS, first_per_object, get_dataset, repeat_objects
 
 
 def _samples(ids):
@@ -21,6 +21,22 @@ def test_first_per_object_keeps_every_object_in_order():
 def test_first_per_object_rejects_a_bad_count(n):
     with pytest.raises(ValueError, match="samples per object"):
         first_per_object(_samples([1, 2]), n)
+
+
+def test_repeat_objects_lists_an_objects_pairs_k_times_in_order():
+    samples = _samples([1, 2, 1, 3])
+    listed = repeat_objects(samples, {2: 3, 3: 1})
+    assert [s["i"] for s in listed] == [0, 1, 1, 1, 2, 3]
+    assert listed[1] is samples[1]  # the same pairs: the dataset draws fresh points per copy
+    assert repeat_objects(samples, {}) == samples
+
+
+def test_repeat_objects_names_a_missing_object_and_a_bad_count():
+    with pytest.raises(ValueError, match=r"object 7 has no pairs here \(objects present: \[1, 2\]\)"):
+        repeat_objects(_samples([1, 2]), {7: 2})
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="copies of object 1"):
+            repeat_objects(_samples([1, 2]), {1: bad})
 
 
 def test_entries_name_their_objects():

@@ -356,3 +356,8 @@ def test_init_starts_from_a_checkpoint_and_rejects_another_config(tmp_path):
         load_init_weights(other, "dcp", path)
     with pytest.raises(ValueError, match="rpmnet"):
         load_init_weights(build_surrogate("rpmnet", k=8), "rpmnet", path)
+    # an option that changes no weight may differ (here how the inputs are scaled)
+    rescaled = build_surrogate("dcp", **{**TINY_DCP, "model_radius": 0.1})
+    load_init_weights(rescaled, "dcp", path)
+    torch.testing.assert_close(_weights(rescaled), _weights(net))
+    assert rescaled.config()["model_radius"] == 0.1

@@ -104,3 +104,27 @@ def first_per_object(samples, n):
             kept.append(sample)
             seen[obj] = seen.get(obj, 0) + 1
     return kept
+
+
+def repeat_objects(samples, repeats):
+    """Each pair of object ``o`` listed ``repeats[o]`` times (others once), in the original order.
+
+    An epoch then holds more pairs of the objects that need them (a PairDataset draws fresh
+    points and noise for every copy). ``ValueError`` names a listed object with no pairs.
+
+    Args:
+        samples: a sequence of pair dicts, each with an ``"obj_id"``.
+        repeats: ``{obj_id: copies}``, copies a positive int.
+    Returns:
+        a list of the samples (the same dicts, not copies).
+    """
+    present = {int(s["obj_id"]) for s in samples}
+    for obj, copies in repeats.items():
+        if int(obj) not in present:
+            raise ValueError(f"repeat_objects: object {obj} has no pairs here "
+                             f"(objects present: {sorted(present)})")
+        if isinstance(copies, bool) or not isinstance(copies, int) or copies < 1:
+            raise ValueError(f"repeat_objects: copies of object {obj} must be a positive int, "
+                             f"got {copies!r}")
+    counts = {int(o): c for o, c in repeats.items()}
+    return [s for s in samples for _ in range(counts.get(int(s["obj_id"]), 1))]

@@ -63,6 +63,9 @@ class Surrogate(nn.Module):
     #: point's log-probabilities over the model points (what the optional correspondence loss of
     #: ``TrainConfig.match_weight`` supervises). A surrogate that has them sets this to True.
     returns_matches = False
+    #: Config keys that change no weight (how inputs are scaled, iterations per call): a run may
+    #: start from a checkpoint's weights (``TrainConfig.init``) with other values of these.
+    weightless_options = ()
 
     def encode_model(self, model) -> ModelCache:
         """``model (B, M, 3)`` metres -> its cache. Runs in the caller's grad mode."""

@@ -52,11 +52,13 @@ FEATURES = ("xyz", "ppf", "ppf+xyz", "hist", "hist+xyz")
 
 @dataclass(frozen=True)
 class DCPModelCache(ModelCache):
-    """``features``, encoder ``memory`` and the decoder's ``self_attended`` stage, ``(B, M, d)``."""
+    """``features``, encoder ``memory`` and the decoder's ``self_attended`` stage, ``(B, M, d)``;
+    ``scale (B, 1, 1)`` the factor (1/metres) both clouds of a pair are multiplied by."""
 
     features: torch.Tensor
     memory: torch.Tensor
     self_attended: torch.Tensor
+    scale: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -184,6 +186,21 @@ class Transformer(nn.Module):
         return n_out(y)
 
 
+def object_scale(model, coord_scale, model_radius=None):
+    """``(B, 1, 1)`` factors (1/metres) for the clouds of each pair: ``coord_scale``, or with
+    ``model_radius`` (metres) ``coord_scale * model_radius / r`` where ``r`` is the RMS distance of
+    ``model (B, M, 3)`` from its centroid. The model alone sets it (the same for every scan of an
+    object, whatever is visible); both clouds of a pair share it, so the weighted Procrustes head,
+    which works in metres, is unchanged. TUD-L's RMS radii: dragon 0.10 m, frog 0.065, can 0.10.
+    """
+    ones = model.new_ones(model.shape[0], 1, 1)
+    if model_radius is None:
+        return ones * coord_scale
+    centred = model - model.mean(dim=1, keepdim=True)
+    rms = centred.square().sum(-1).mean(-1).sqrt().clamp(min=1e-9)
+    return (coord_scale * model_radius / rms).view(-1, 1, 1)
+
+
 class DCP(Surrogate):
     """DCP-v2: DGCNN + Transformer + soft correspondences + SVD head.
 
@@ -197,14 +214,19 @@ class DCP(Surrogate):
             ~10 cm object has unit-sized inputs; the SVD head works in metres.
         dynamic_graph: rebuild the kNN graph in feature space after the first EdgeConv (DGCNN).
         features: per-point inputs, one of :data:`FEATURES` (see the module docstring).
+        model_radius: ``None`` (default), or metres: scale each pair's clouds by
+            ``coord_scale * model_radius / rms_radius(M)`` instead of ``coord_scale``, so that every
+            object's model looks the same size to the feature networks (:func:`object_scale`). Not
+            with the learned ``"ppf"`` inputs, whose distances are fixed when the source is encoded.
     """
 
     model_cache_type = DCPModelCache
     source_graph_type = DCPSourceGraph
     returns_matches = True
+    weightless_options = ("model_radius",)
 
     def __init__(self, k=16, edge_channels=(32, 32, 64, 64), emb_dims=48, heads=2, ff_dims=96,
-                 coord_scale=10.0, dynamic_graph=False, features="xyz"):
+                 coord_scale=10.0, dynamic_graph=False, features="xyz", model_radius=None):
         super().__init__()
         if emb_dims % heads:
             raise ValueError(f"'emb_dims' ({emb_dims}) must be divisible by 'heads' ({heads})")
@@ -217,7 +239,15 @@ class DCP(Surrogate):
                         "coord_scale": float(coord_scale), "dynamic_graph": bool(dynamic_graph)}
         if features != "xyz":  # the minireg-synth checkpoints' configs stay as they were
             self._config["features"] = features
+        if model_radius is not None:
+            if not float(model_radius) > 0:
+                raise ValueError(f"'model_radius' must be > 0 metres, got {model_radius}")
+            if "ppf" in features:
+                raise ValueError(f"'model_radius' does not work with features={features!r}: the "
+                                 "learned PPF embedding sees distances fixed by encode_source")
+            self._config["model_radius"] = float(model_radius)
         self.k, self.coord_scale = int(k), float(coord_scale)
+        self.model_radius = None if model_radius is None else float(model_radius)
         self.dgcnn = DGCNN(self._config["edge_channels"], emb_dims, self.k, dynamic_graph,
                            features)
         self.transformer = Transformer(emb_dims, heads, ff_dims)
@@ -241,16 +271,17 @@ class DCP(Surrogate):
             a :class:`DCPModelCache`.
         """
         check_cloud(model, "model", self.k, self._dtype())
-        features = self.dgcnn(model * self.coord_scale)
+        scale = object_scale(model, self.coord_scale, self.model_radius)
+        features = self.dgcnn(model * scale)
         return DCPModelCache(model=model, features=features,
                              memory=self.transformer.encode(features),
-                             self_attended=self.transformer.decode_self(features))
+                             self_attended=self.transformer.decode_self(features), scale=scale)
 
     def encode_source(self, source):
         """``source (B, N, 3)`` -> its :class:`DCPSourceGraph` (kNN graph, and PPF for PPF inputs),
         for every rigidly moved ``X_t`` of the reverse process (``source_graph=``)."""
         check_cloud(source, "source", self.k, self._dtype())
-        idx, ppf = self.dgcnn.graph(source * self.coord_scale)
+        idx, ppf = self.dgcnn.graph(source * self.coord_scale)  # kNN, normals, histograms: any scale
         return DCPSourceGraph(idx=idx, ppf=ppf)
 
     def forward(self, source, model, model_features=None, source_graph=None, return_matches=False):
@@ -276,7 +307,7 @@ class DCP(Surrogate):
             graph = self.check_source_graph(source_graph, source)
             idx, ppf = graph.idx, graph.ppf
         tf = self.transformer
-        src = self.dgcnn(source * self.coord_scale, idx, ppf)  # (B, N, d)
+        src = self.dgcnn(source * cache.scale, idx, ppf)  # (B, N, d)
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
         mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))

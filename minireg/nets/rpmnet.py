@@ -161,6 +161,7 @@ class RPMNet(Surrogate):
     model_cache_type = RPMNetModelCache
     source_graph_type = RPMNetSourceGraph
     returns_matches = True
+    weightless_options = ("num_iter_train", "num_iter_eval", "num_iter_reverse")
 
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
                  sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
