@@ -31,7 +31,8 @@ INVARIANT = [("dcp", {"features": "ppf"}), ("dcp", {"features": "hist"}),
 
 #: Every surrogate, and the RPMNet variant with attention (``context_heads``).
 VARIANTS = [("dcp", {}), ("rpmnet", {}), ("rpmnet", {"features": "hist+xyz", "context_heads": 2}),
-            ("dcp", {"features": "hist+xyz", "model_radius": 0.05})]
+            ("dcp", {"features": "hist+xyz", "model_radius": 0.05}),
+            ("rpmnet", {"features": "hist+xyz", "context_heads": 2, "model_radius": 0.05})]
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -287,35 +288,40 @@ def test_model_cache_of_distinct_objects_serves_their_pairs(name, kwargs):
     assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
 
 
-@pytest.mark.parametrize("features", ["xyz", "hist", "hist+xyz"])
-def test_model_radius_makes_the_size_of_an_object_invisible(features):
+@pytest.mark.parametrize(("name", "features"), [("dcp", "xyz"), ("dcp", "hist"), ("dcp", "hist+xyz"),
+                                              ("rpmnet", "ppf+xyz"), ("rpmnet", "ppf"),
+                                              ("rpmnet", "hist+xyz")])
+def test_model_radius_makes_the_size_of_an_object_invisible(name, features):
     """With ``model_radius``, both clouds scaled by ``s`` give the same rotation and ``s`` times the
     translation: every object is seen at one size. Without it, inputs with coordinates change
     (the histograms alone do not see the size: their distance bins are relative)."""
     source, model, _ = make_pairs(B=2)
     s = torch.tensor([0.4, 2.5]).view(2, 1, 1)
-    for radius, same in ((0.05, True), (None, "xyz" not in features)):
-        net = small_net("dcp", features=features, model_radius=radius).eval()
+    extra = {"radius": None} if name == "rpmnet" else {}  # a metric radius would see the size
+    for radius, same in ((0.05, True), (None, (name, features) == ("dcp", "hist"))):
+        net = small_net(name, features=features, model_radius=radius, **extra).eval()
         with torch.no_grad():
             H, H_scaled = net(source, model), net(source * s, model * s)
             scale = net.encode_model(model * s).scale
         if not same:
             assert not torch.allclose(H_scaled[:, :3, :3], H[:, :3, :3], atol=1e-3)
             continue
-        torch.testing.assert_close(H_scaled[:, :3, :3], H[:, :3, :3], atol=1e-4, rtol=0)
-        torch.testing.assert_close(H_scaled[:, :3, 3], H[:, :3, 3] * s[:, 0], atol=1e-5, rtol=0)
+        # equal up to float rounding (PCA normals recomputed at another size, Sinkhorn)
+        torch.testing.assert_close(H_scaled[:, :3, :3], H[:, :3, :3], atol=5e-4, rtol=0)
+        torch.testing.assert_close(H_scaled[:, :3, 3], H[:, :3, 3] * s[:, 0], atol=5e-5, rtol=0)
         if radius:
             centred = model * s - (model * s).mean(1, keepdim=True)
             rms = centred.norm(dim=-1).square().mean(1).sqrt()
             torch.testing.assert_close(scale.view(2), 10.0 * radius / rms)  # coord_scale 10
 
 
-def test_model_radius_config_and_bad_values():
-    assert "model_radius" not in small_net("dcp").config()  # older checkpoints' configs unchanged
-    assert small_net("dcp", model_radius=0.1).config()["model_radius"] == 0.1
+@pytest.mark.parametrize("name", NETS)
+def test_model_radius_config_and_bad_values(name):
+    assert "model_radius" not in small_net(name).config()  # older checkpoints' configs unchanged
+    assert small_net(name, model_radius=0.1).config()["model_radius"] == 0.1
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="model_radius"):
-            small_net("dcp", model_radius=bad)
+            small_net(name, model_radius=bad)
     with pytest.raises(ValueError, match="'ppf'"):
         small_net("dcp", features="ppf", model_radius=0.1)
 

@@ -254,3 +254,27 @@ def mlp(channels: Sequence[int], last_act=True, norm=True):
         if last_act or i < len(channels) - 2:
             layers += [nn.LayerNorm(c_out), nn.ReLU()] if norm else [nn.ReLU()]
     return nn.Sequential(*layers)
+
+
+def check_model_radius(model_radius):
+    """``model_radius`` as a float, or ``None``; ``ValueError`` unless ``None`` or > 0 metres."""
+    if model_radius is None:
+        return None
+    if not float(model_radius) > 0:
+        raise ValueError(f"'model_radius' must be None or > 0 metres, got {model_radius}")
+    return float(model_radius)
+
+
+def object_scale(model, coord_scale, model_radius=None):
+    """``(B, 1, 1)`` factors (1/metres) for the clouds of each pair: ``coord_scale``, or with
+    ``model_radius`` (metres) ``coord_scale * model_radius / r`` where ``r`` is the RMS distance of
+    ``model (B, M, 3)`` from its centroid. The model alone sets it (the same for every scan of an
+    object, whatever is visible); both clouds of a pair share it, so the weighted Procrustes head,
+    which works in metres, is unchanged. TUD-L's RMS radii: dragon 0.10 m, frog 0.065, can 0.10.
+    """
+    ones = model.new_ones(model.shape[0], 1, 1)
+    if model_radius is None:
+        return ones * coord_scale
+    centred = model - model.mean(dim=1, keepdim=True)
+    rms = centred.square().sum(-1).mean(-1).sqrt().clamp(min=1e-9)
+    return (coord_scale * model_radius / rms).view(-1, 1, 1)

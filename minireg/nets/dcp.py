@@ -37,11 +37,13 @@ from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
     HIST_BINS,
     check_cloud,
+    check_model_radius,
     check_pair,
     estimate_normals,
     knn,
     mlp,
     neighbour_max,
+    object_scale,
     point_pair_features,
     ppf_histograms,
     weighted_procrustes,
@@ -186,21 +188,6 @@ class Transformer(nn.Module):
         return n_out(y)
 
 
-def object_scale(model, coord_scale, model_radius=None):
-    """``(B, 1, 1)`` factors (1/metres) for the clouds of each pair: ``coord_scale``, or with
-    ``model_radius`` (metres) ``coord_scale * model_radius / r`` where ``r`` is the RMS distance of
-    ``model (B, M, 3)`` from its centroid. The model alone sets it (the same for every scan of an
-    object, whatever is visible); both clouds of a pair share it, so the weighted Procrustes head,
-    which works in metres, is unchanged. TUD-L's RMS radii: dragon 0.10 m, frog 0.065, can 0.10.
-    """
-    ones = model.new_ones(model.shape[0], 1, 1)
-    if model_radius is None:
-        return ones * coord_scale
-    centred = model - model.mean(dim=1, keepdim=True)
-    rms = centred.square().sum(-1).mean(-1).sqrt().clamp(min=1e-9)
-    return (coord_scale * model_radius / rms).view(-1, 1, 1)
-
-
 class DCP(Surrogate):
     """DCP-v2: DGCNN + Transformer + soft correspondences + SVD head.
 
@@ -216,7 +203,8 @@ class DCP(Surrogate):
         features: per-point inputs, one of :data:`FEATURES` (see the module docstring).
         model_radius: ``None`` (default), or metres: scale each pair's clouds by
             ``coord_scale * model_radius / rms_radius(M)`` instead of ``coord_scale``, so that every
-            object's model looks the same size to the feature networks (:func:`object_scale`). Not
+            object's model looks the same size to the feature networks
+            (:func:`~minireg.nets.common.object_scale`). Not
             with the learned ``"ppf"`` inputs, whose distances are fixed when the source is encoded.
     """
 
@@ -239,9 +227,7 @@ class DCP(Surrogate):
                         "coord_scale": float(coord_scale), "dynamic_graph": bool(dynamic_graph)}
         if features != "xyz":  # the minireg-synth checkpoints' configs stay as they were
             self._config["features"] = features
-        if model_radius is not None:
-            if not float(model_radius) > 0:
-                raise ValueError(f"'model_radius' must be > 0 metres, got {model_radius}")
+        if check_model_radius(model_radius) is not None:
             if "ppf" in features:
                 raise ValueError(f"'model_radius' does not work with features={features!r}: the "
                                  "learned PPF embedding sees distances fixed by encode_source")

@@ -31,6 +31,7 @@ only the last iteration's transform is returned (RPM-Net's loss also weighs earl
 """
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -42,11 +43,13 @@ from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
     HIST_BINS,
     check_cloud,
+    check_model_radius,
     check_pair,
     estimate_normals,
     gather,
     knn,
     mlp,
+    object_scale,
     point_pair_features,
     ppf_histograms,
     weighted_procrustes,
@@ -67,6 +70,8 @@ class RPMNetModelCache(ModelCache):
     pool: torch.Tensor
     memory: torch.Tensor | None = None
     self_attended: torch.Tensor | None = None
+    #: ``(B, 1, 1)``: the factor (1/metres) of the pair's coordinates (see ``model_radius``)
+    scale: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -156,16 +161,19 @@ class RPMNet(Surrogate):
             Transformer of width ``F``, between the features and the matching: every point's
             feature then sees the whole of its own cloud and of the other (not in RPM-Net; see
             the module docstring).
+        model_radius: ``None``, or metres: scale each pair's coordinates, offsets and PPF
+            distances by ``coord_scale * model_radius / rms_radius(M)`` instead of ``coord_scale``
+            (as :class:`~minireg.nets.dcp.DCP`'s); ``radius`` stays in metres.
     """
 
     model_cache_type = RPMNetModelCache
     source_graph_type = RPMNetSourceGraph
     returns_matches = True
-    weightless_options = ("num_iter_train", "num_iter_eval", "num_iter_reverse")
+    weightless_options = ("num_iter_train", "num_iter_eval", "num_iter_reverse", "model_radius")
 
     def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
                  sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
-                 features="ppf+xyz", context_heads=0, num_iter_reverse=None):
+                 features="ppf+xyz", context_heads=0, num_iter_reverse=None, model_radius=None):
         super().__init__()
         if features not in FEATURES:
             raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
@@ -188,6 +196,9 @@ class RPMNet(Surrogate):
                              f"({self._config['feat_dim']}), got {context_heads}")
         if context_heads:  # likewise: configs without attention keep their keys
             self._config["context_heads"] = int(context_heads)
+        self.model_radius = check_model_radius(model_radius)
+        if self.model_radius is not None:
+            self._config["model_radius"] = self.model_radius
         if self._config["k"] < 3:
             raise ValueError(f"'k' must be >= 3 for PCA normals, got {k}")
         self.k, self.coord_scale = self._config["k"], self._config["coord_scale"]
@@ -263,15 +274,26 @@ class RPMNet(Surrogate):
             a :class:`RPMNetModelCache`.
         """
         check_cloud(model, "model", self.k, self._dtype())
-        scaled = model * self.coord_scale
-        offsets, graph = self._geometry(model)
+        scale = object_scale(model, self.coord_scale, self.model_radius)
+        scaled = model * scale
+        offsets, graph = self._resized(*self._geometry(model), scale)
         features = self.features(scaled, offsets, graph.ppf, graph.hist)
         pool = self.annealing.pool(scaled, 1)
         if self.context is None:
-            return RPMNetModelCache(model=model, features=F.normalize(features, dim=-1), pool=pool)
+            return RPMNetModelCache(model=model, features=F.normalize(features, dim=-1), pool=pool,
+                                    scale=scale)
         return RPMNetModelCache(model=model, features=features, pool=pool,
                                 memory=self.context.encode(features),
-                                self_attended=self.context.decode_self(features))
+                                self_attended=self.context.decode_self(features), scale=scale)
+
+    def _resized(self, offsets, graph, scale):
+        """With ``model_radius``: offsets and PPF distances of :meth:`_geometry` (at
+        ``coord_scale``) brought to the pair's ``scale (B, 1, 1)``; else unchanged."""
+        if self.model_radius is None:
+            return offsets, graph
+        ratio = (scale / self.coord_scale).unsqueeze(-1)  # (B, 1, 1, 1)
+        ppf = torch.cat([graph.ppf[..., :3], graph.ppf[..., 3:] * ratio], dim=-1)
+        return offsets * ratio, dataclasses.replace(graph, ppf=ppf)
 
     def forward(self, source, model, model_features=None, num_iter=None, source_graph=None,
                 return_matches=False):
@@ -303,7 +325,8 @@ class RPMNet(Surrogate):
         model_features = self.check_model_features(model_features, model)
         if source_graph is not None:
             self.check_source_graph(source_graph, source)
-        offsets, graph = self._geometry(source, source_graph)  # once per call: rigid-invariant
+        offsets, graph = self._resized(*self._geometry(source, source_graph),  # once per call
+                                       model_features.scale)
         grad = torch.is_grad_enabled()
         H = None
         for it in range(num_iter):
@@ -321,7 +344,7 @@ class RPMNet(Surrogate):
             B, N, k, _ = offsets.shape  # offsets rotate with the source, PPF do not
             moved_offsets = (offsets.reshape(B, N * k, 3) @ H[:, :3, :3].transpose(-1, -2)).view(
                 B, N, k, 3)
-        scaled = moved * self.coord_scale
+        scaled = moved * model_features.scale
         feats = self.features(scaled, moved_offsets, graph.ppf, graph.hist)  # (B, N, F)
         model_feats = model_features.features
         if self.context is not None:  # DCP-v2's residual update, in both directions
