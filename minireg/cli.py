@@ -104,13 +104,17 @@ def cmd_eval(args):
 
     entry = get_dataset(args.dataset)
     samples, _ = _samples(args.dataset, args.root, "test", args.limit)
-    methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines)
+    methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
+                                    args.starts)
     for note in notes:
         print(note)
     if not methods:
         raise SystemExit("nothing to evaluate: no checkpoints and no baselines")
     name = entry.title(real=args.root is not None)
     print(f"evaluating {len(methods)} methods on {len(samples)} {name} test pairs")
+    if args.starts > 1:
+        print(f"learned rows: {args.starts} starts per pair, the best fit kept (--starts; not in "
+              "the paper, see minireg.starts)")
     t0 = time.perf_counter()
     result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
     print(table({name: result}))

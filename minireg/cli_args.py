@@ -222,6 +222,9 @@ def _check_eval(parser, args):
         _check_root(parser, "--root", args.root)
     if args.methods:
         _check_methods(parser, args.methods, args.no_baselines)
+    if args.starts > 1 and args.update_cards:
+        parser.error("argument --update-cards: the cards hold the paper's single-start test "
+                     "metrics; run it without --starts")
     if args.out:
         out = Path(args.out)
         if out.is_dir():
@@ -301,6 +304,10 @@ def build_parser():
     e.add_argument("--dataset", choices=["synth", "tudl", "lm", "lmo"], default="synth")
     e.add_argument("--root", default=None, help="BOP dataset folder for tudl/lm/lmo")
     e.add_argument("--methods", nargs="+", default=None, help="row names to run (default: all)")
+    e.add_argument("--starts", type=int, choices=[1, 4, 12, 24], default=1,
+                   help="registrations per pair for the learned rows, from the scan turned by a "
+                        "rotation group; the best fit to the model is kept (default 1: the "
+                        "paper's single start)")
     e.add_argument("--no-baselines", action="store_true")
     e.add_argument("--limit", type=positive_int, default=None,
                    help="use only the first N pairs")

@@ -29,7 +29,7 @@ def card_points(card):
     return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
-def shipped_methods(names=None, steps=None, folder=""):
+def shipped_methods(names=None, steps=None, folder="", starts=1):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
     ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
@@ -39,6 +39,7 @@ def shipped_methods(names=None, steps=None, folder=""):
     Args:
         folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
+        starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
     """
     methods, missing = {}, []
     for row, stem in SHIPPED.items():
@@ -50,21 +51,22 @@ def shipped_methods(names=None, steps=None, folder=""):
             continue
         net, diffusion, card = load_checkpoint(ckpt)
         n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
-        methods[row] = Registrar(net, diffusion, steps=n, **card_points(card))
+        methods[row] = Registrar(net, diffusion, steps=n, starts=starts, **card_points(card))
     return methods, missing
 
 
-def table1_methods(names=None, folder="", baselines=True):
+def table1_methods(names=None, folder="", baselines=True, starts=1):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
         names: row names to keep (``None``: all).
         folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
         baselines: add the classical rows (skipped, with a note, when Open3D is missing).
+        starts: each learned row's registrations per pair (:mod:`minireg.starts`; 1: the paper's).
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
-    methods, missing = shipped_methods(names, folder=folder)
+    methods, missing = shipped_methods(names, folder=folder, starts=starts)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
     if baselines:
         from .baselines import classical_methods  # imports Open3D, which prints in Jupyter

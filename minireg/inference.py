@@ -14,9 +14,11 @@ import torch
 
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
+from .lie import transform_points
 from .methods import RegistrationMethod
 from .nets import build_surrogate
 from .nets.base import Surrogate
+from .starts import fit_error, start_rotations
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 #: The Table 1 / Table 2 recipes, now in :mod:`minireg.experiments`; still importable from here.
@@ -47,13 +49,22 @@ class Registrar(RegistrationMethod):
             computed once per object, as a deployed pose estimator would. A cached encoding is
             reused only for a cloud with equal values and while the network's weights are
             unchanged (no optimiser step or ``load_state_dict`` since); results are identical.
+        starts: registrations per pair, from the scan turned by each of
+            :func:`~minireg.starts.start_rotations` (1: the paper's single start; 4, 12 or 24);
+            the pose whose moved scan fits the model best (:func:`~minireg.starts.fit_error`) is
+            kept. Not in the paper; see :mod:`minireg.starts`.
+        fit_truncation: the cap (metres) of that fit error.
     """
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
 
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
-                 n_model=None, surrogate_kwargs=None, model_cache_size=8):
+                 n_model=None, surrogate_kwargs=None, model_cache_size=8, starts=1,
+                 fit_truncation=0.02):
         _check_count(steps, "steps")
+        self.start_rotations = start_rotations(starts)  # checks 'starts'
+        fit_error(torch.zeros(1, 1, 3), torch.zeros(1, 1, 3), fit_truncation)  # checks the cap
+        self.starts, self.fit_truncation = starts, float(fit_truncation)
         if isinstance(model_cache_size, bool) or not isinstance(model_cache_size, numbers.Integral) \
                 or model_cache_size < 0:
             raise ValueError(f"'model_cache_size' must be an integer >= 0, got {model_cache_size!r}")
@@ -94,13 +105,39 @@ class Registrar(RegistrationMethod):
         if single:
             source, model = source[None], model[None]
         source, model = source[:, :self.n_source], model[:, :self.n_model]
-        options = ReverseOptions(self.deterministic, self.generator, self.diffusion)
-        out = register(self.net, source, model, self.schedule, return_trajectory=return_trajectory,
-                       options=options, surrogate_kwargs=self.surrogate_kwargs,
-                       model_features=self.encoded_model(model))
+        out = self._register(source, model, return_trajectory)
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out
+
+    def _register(self, source, model, return_trajectory):
+        """Alg. 2 for ``(B, N, 3)`` / ``(B, M, 3)``, from each start: ``H (B, 4, 4)`` [, trajectory]."""
+        options = ReverseOptions(self.deterministic, self.generator, self.diffusion)
+        features = self.encoded_model(model)
+        if self.starts == 1:
+            return register(self.net, source, model, self.schedule,
+                            return_trajectory=return_trajectory, options=options,
+                            surrogate_kwargs=self.surrogate_kwargs, model_features=features)
+        B, K = source.shape[0], self.starts
+        turn = torch.eye(4, dtype=source.dtype, device=source.device).repeat(K, 1, 1)
+        turn[:, :3, :3] = self.start_rotations.to(source)
+        pair = torch.arange(B, device=source.device).repeat_interleave(K)  # (B K,) pair of each try
+        turns = turn.repeat(B, 1, 1)  # (B K, 4, 4): try b K + k turns the scan by R_k
+        turned = transform_points(turns, source[pair])
+        if features is None and isinstance(self.net, Surrogate):
+            with torch.inference_mode():
+                features = self.net.encode_model(model)
+        out = register(self.net, turned, model[pair], self.schedule,
+                       return_trajectory=return_trajectory, options=options,
+                       surrogate_kwargs=self.surrogate_kwargs,
+                       model_features=None if features is None else features.select(pair))
+        H = out[0] if return_trajectory else out
+        poses = H @ turns  # H_k R_k: poses of the unturned scan
+        error = fit_error(transform_points(poses, source[pair]), model[pair], self.fit_truncation)
+        best = pair.view(B, K)[:, 0] * K + error.view(B, K).argmin(dim=1)  # (B,) index of the kept try
+        if not return_trajectory:
+            return poses[best]
+        return poses[best], (out[1] @ turns)[:, best]
 
 
 def _weights_version(net):

@@ -45,6 +45,13 @@ def test_repeat_object_flag(capsys):
         assert "OBJ=K" in _rejected(["train", "--repeat-object", bad], capsys)
 
 
+def test_starts_flag(capsys):
+    assert build_parser().parse_args(["eval", "--starts", "12"]).starts == 12
+    assert build_parser().parse_args(["eval"]).starts == 1
+    assert "invalid choice" in _rejected(["eval", "--starts", "5"], capsys)
+    assert "single-start" in _rejected(["eval", "--starts", "12", "--update-cards"], capsys)
+
+
 def test_a_stored_config_names_its_surrogate_under_either_key():
     from minireg.train import TrainConfig, _config_dict, net_name
 
