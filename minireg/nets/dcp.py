@@ -227,13 +227,13 @@ class DCP(Surrogate):
                         "coord_scale": float(coord_scale), "dynamic_graph": bool(dynamic_graph)}
         if features != "xyz":  # the minireg-synth checkpoints' configs stay as they were
             self._config["features"] = features
-        if check_model_radius(model_radius) is not None:
+        self.model_radius = check_model_radius(model_radius)
+        if self.model_radius is not None:
             if "ppf" in features:
                 raise ValueError(f"'model_radius' does not work with features={features!r}: the "
                                  "learned PPF embedding sees distances fixed by encode_source")
-            self._config["model_radius"] = float(model_radius)
+            self._config["model_radius"] = self.model_radius
         self.k, self.coord_scale = int(k), float(coord_scale)
-        self.model_radius = None if model_radius is None else float(model_radius)
         self.dgcnn = DGCNN(self._config["edge_channels"], emb_dims, self.k, dynamic_graph,
                            features)
         self.transformer = Transformer(emb_dims, heads, ff_dims)
