@@ -5,6 +5,7 @@ import warnings
 
 import pytest
 import torch
+from torch import nn
 
 from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_points
 from minireg.losses import surrogate_l1_loss
@@ -21,6 +22,7 @@ from minireg.nets.common import (
     ppf_histograms,
     weighted_procrustes,
 )
+from minireg.nets.dcp import attend
 from minireg.nets.sinkhorn import sinkhorn_match
 
 NETS = ["dcp", "rpmnet"]
@@ -94,6 +96,25 @@ def test_neighbour_max_value_and_gradient_equal_amax():
     with torch.no_grad():  # the inference paths (plain amax, running max) give the same values
         assert torch.equal(neighbour_max(v1, idx), out1)
         assert torch.equal(_running_max(v1, idx), out1)
+
+
+@pytest.mark.parametrize("n_memory", [30, 50])  # cross- and self-attention sizes
+def test_attend_equals_the_multihead_attention_module(n_memory):
+    g = torch.Generator().manual_seed(3)
+    attn = nn.MultiheadAttention(12, 2, batch_first=True)
+    query = torch.randn(2, 30, 12, generator=g, requires_grad=True)
+    memory = query if n_memory == 30 else torch.randn(2, n_memory, 12, generator=g)
+    out = attend(attn, query, memory)
+    ref = attn(query, memory, memory, need_weights=False)[0]
+    torch.testing.assert_close(out, ref)
+    grads = torch.autograd.grad(out.square().sum(), [query, attn.in_proj_weight])
+    grads_ref = torch.autograd.grad(ref.square().sum(), [query, attn.in_proj_weight])
+    for a, b in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(a, b)
+    with torch.inference_mode():  # where the module takes its fused fast path
+        attn.eval()
+        torch.testing.assert_close(attend(attn, query, memory),
+                                   attn(query, memory, memory, need_weights=False)[0])
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

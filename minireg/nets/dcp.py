@@ -150,6 +150,24 @@ class DGCNN(nn.Module):
         return self.project(torch.cat(outs, dim=-1))
 
 
+def attend(attn, query, memory):
+    """``attn(query, memory, memory)`` of an ``nn.MultiheadAttention`` (``batch_first``, no masks),
+    computed with ``F.scaled_dot_product_attention``: ``(B, Q, d)``, ``(B, K, d)`` -> ``(B, Q, d)``.
+
+    Same weights, same result up to rounding. Why not call the module: in inference, torch sends
+    self-attention through its fused fast path, which on CPU at these sizes (d = 48, 2 heads,
+    512 points) runs plain batched matmuls, slower than the flash-attention kernel the module uses
+    for cross-attention (``tests/benchmarks/bench_nets.py``, its ``attention_b1`` rows).
+    """
+    d, h = attn.embed_dim, attn.num_heads
+    w_q, w_kv = attn.in_proj_weight.split([d, 2 * d])
+    b_q, b_kv = attn.in_proj_bias.split([d, 2 * d])
+    q = F.linear(query, w_q, b_q).unflatten(-1, (h, d // h)).transpose(1, 2)  # (B, h, Q, d/h)
+    k, v = F.linear(memory, w_kv, b_kv).unflatten(-1, (2, h, d // h)).permute(2, 0, 3, 1, 4)
+    out = F.scaled_dot_product_attention(q, k, v)  # softmax(q k^T / sqrt(d/h)) v, per head
+    return attn.out_proj(out.transpose(1, 2).flatten(2))
+
+
 class Transformer(nn.Module):
     """One pre-norm encoder-decoder block, split into the parts DCP can cache.
 
@@ -171,19 +189,19 @@ class Transformer(nn.Module):
         """``(B, N, d)`` -> memory ``(B, N, d)``."""
         n0, n1, n_out = self.enc_norm
         h = n0(x)
-        x = x + self.enc_attn(h, h, h, need_weights=False)[0]
+        x = x + attend(self.enc_attn, h, h)
         x = x + self.enc_ff(n1(x))
         return n_out(x)
 
     def decode_self(self, y):
         """First decoder stage (self-attention), ``(B, M, d)`` -> ``(B, M, d)``."""
         h = self.dec_norm[0](y)
-        return y + self.dec_self(h, h, h, need_weights=False)[0]
+        return y + attend(self.dec_self, h, h)
 
     def decode_cross(self, y, memory):
         """Cross-attention to ``memory (B, N, d)`` and feed-forward, ``(B, M, d)`` -> ``(B, M, d)``."""
         _, n1, n2, n_out = self.dec_norm
-        y = y + self.dec_cross(n1(y), memory, memory, need_weights=False)[0]
+        y = y + attend(self.dec_cross, n1(y), memory)
         y = y + self.dec_ff(n2(y))
         return n_out(y)
 
@@ -297,7 +315,8 @@ class DCP(Surrogate):
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
         mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))
-        logits = src_emb @ mod_emb.transpose(-1, -2) / math.sqrt(src.shape[-1])  # (B, N, M)
+        # (B, N, M); the 1/sqrt(d) goes on the smaller factor
+        logits = (src_emb / math.sqrt(src.shape[-1])) @ mod_emb.transpose(-1, -2)
         if not return_matches:
             return weighted_procrustes(source, torch.softmax(logits, dim=-1) @ model)
         log_scores = torch.log_softmax(logits, dim=-1)

@@ -1,5 +1,6 @@
 """Timings of the surrogate networks: forward (batch 1, model features cached / not) and a
-training step (forward + backward + Adam, batch 32), at the paper's sizes N = 512, M = 1024.
+training step (forward + backward + Adam, batch 32), at the paper's sizes N = 512, M = 1024;
+and DCP's attention (``minireg.nets.dcp.attend``) against calling ``nn.MultiheadAttention``.
 
 Usage::
 
@@ -20,9 +21,11 @@ import time
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from minireg.lie import random_se3, transform_points
 from minireg.nets import build_surrogate
+from minireg.nets.dcp import attend
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_nets.json"
 PAPER_SIZES = {
@@ -83,6 +86,24 @@ def bench(name, kwargs, args):
     return result
 
 
+def bench_attention(args, dim=48, heads=2):
+    """The compact DCP's attention at batch 1 in inference, self (N x N) and cross (N x M, M x N):
+    ``attend`` against the module call, which takes torch's fused fast path for self-attention."""
+    generator = torch.Generator().manual_seed(0)
+    attn = nn.MultiheadAttention(dim, heads, batch_first=True).eval()
+    x = torch.randn(1, args.n_source, dim, generator=generator)
+    m = torch.randn(1, args.n_model, dim, generator=generator)
+    result = {}
+    with torch.inference_mode():
+        for name, query, memory in (("self", x, x), ("cross_source_to_model", x, m),
+                                    ("cross_model_to_source", m, x)):
+            result[f"module_{name}"] = _time(
+                lambda q=query, kv=memory: attn(q, kv, kv, need_weights=False), args.repeats)
+            result[f"attend_{name}"] = _time(lambda q=query, kv=memory: attend(attn, q, kv),
+                                             args.repeats)
+    return result
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
@@ -93,6 +114,7 @@ def main():
     parser.add_argument("--paper-size", action="store_true")
     parser.add_argument("--nets", nargs="+", default=["dcp", "rpmnet"])
     parser.add_argument("--no-train", action="store_true", help="skip the training step")
+    parser.add_argument("--no-attention", action="store_true", help="skip the attention rows")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -109,6 +131,11 @@ def main():
             if isinstance(value, dict) and "min_ms" in value:
                 print(f"  {key:22s} median {value['median_ms']:8.1f} ms   "
                       f"min {value['min_ms']:8.1f} ms   cpu {value['cpu_median_ms']:8.1f} ms")
+    if not args.no_attention:
+        report["attention_b1"] = bench_attention(args)
+        print("attention (d = 48, 2 heads, batch 1, inference)")
+        for key, value in report["attention_b1"].items():
+            print(f"  {key:34s} median {value['median_ms']:6.2f} ms   min {value['min_ms']:6.2f} ms")
     report["load_avg_1min_end"] = os.getloadavg()[0]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")
