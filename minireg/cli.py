@@ -56,7 +56,7 @@ def cmd_train(args):
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                          diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes,
                          share_models=args.share_models,
-                         checkpoint_minutes=args.checkpoint_minutes,
+                         checkpoint_minutes=args.checkpoint_minutes, keep_epochs=args.keep_epochs,
                          match_weight=args.match_weight,
                          first_step_fraction=args.first_step_fraction, init=args.init)
     render = args.data in RENDERS

@@ -284,6 +284,9 @@ def build_parser():
                    help="encode each object's model cloud once per batch (same gradients, faster)")
     t.add_argument("--checkpoint-minutes", type=positive_float, default=None,
                    help="also save last.pt every this many minutes inside an epoch (--resume)")
+    t.add_argument("--keep-epochs", action="store_true",
+                   help="also keep each complete epoch's state as epochNNN.pt in --out, to choose "
+                        "the epoch to export on val")
     t.add_argument("--match-weight", type=non_negative_float, default=0.0,
                    help="weight of the auxiliary correspondence loss beside Eq. 13 (DCP)")
     t.add_argument("--first-step-fraction", type=unit_fraction, default=0.0,

@@ -14,6 +14,7 @@ gloo on CPUs) and a :class:`~torch.utils.data.distributed.DistributedSampler`.
 import json
 import os
 import platform
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -55,6 +56,10 @@ class TrainConfig:
     #: session that ends) resumes where it was (each epoch's order is drawn from ``(seed, epoch)``,
     #: so a resumed epoch skips exactly the batches it had done).
     checkpoint_minutes: float | None = None
+    #: Also keep each complete epoch's state as ``epochNNN.pt`` beside ``last.pt`` (which every
+    #: save overwrites), so the epoch to export can be chosen on val afterwards: a loss that
+    #: jumps late in a run then costs only the epochs after the jump.
+    keep_epochs: bool = False
     #: Weight of :func:`~minireg.losses.correspondence_loss` beside Eq. 13 (0: the paper's loss
     #: alone), and its radius in metres. Needs a surrogate whose forward takes ``return_matches``.
     match_weight: float = 0.0
@@ -172,7 +177,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     """Train ``config.surrogate`` on ``dataset`` (a sequence of sample dicts or a ``Dataset`` of them).
 
     Writes ``out_dir/last.pt`` every epoch (network, optimiser, epoch, config) and ``out_dir/log.json``
-    (loss and throughput per epoch, wall time, machine). With ``resume=True`` continues from
+    (loss and throughput per epoch, wall time, machine), and with ``config.keep_epochs`` a copy
+    of each complete epoch's ``last.pt`` as ``epochNNN.pt``. With ``resume=True`` continues from
     ``last.pt``. Returns the trained network (unwrapped from DDP) and the log dict.
     """
     rank, world = _dist_info()
@@ -253,6 +259,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         if rank == 0 and out_dir:
             done = (epoch, i + 1) if stop else (epoch + 1, 0)  # a stop resumes at the next batch
             _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
+            if config.keep_epochs and not stop:
+                shutil.copyfile(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
         if stop:
             break
     if world > 1:
@@ -277,7 +285,8 @@ def _log_restored_batches(log, epoch, batches, pairs_per_batch):
 
 #: ``TrainConfig`` fields a resumed run may change (budgets and plumbing); any other change would
 #: make the resumed run a different experiment than the one its weights and log belong to.
-RESUMABLE_FIELDS = ("epochs", "max_minutes", "checkpoint_minutes", "num_workers", "init")
+RESUMABLE_FIELDS = ("epochs", "max_minutes", "checkpoint_minutes", "keep_epochs", "num_workers",
+                    "init")
 
 
 def _log_resumed_config(log, config, path, epoch, batch):

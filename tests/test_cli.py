@@ -37,6 +37,11 @@ def test_first_step_fraction_and_init_flags(tmp_path, capsys):
                                      capsys)
 
 
+def test_keep_epochs_flag():
+    assert build_parser().parse_args(["train", "--keep-epochs"]).keep_epochs
+    assert not build_parser().parse_args(["train"]).keep_epochs
+
+
 def test_repeat_object_flag(capsys):
     args = build_parser().parse_args(["train", "--repeat-object", "2=2", "--repeat-object", "3=4"])
     assert dict(args.repeat_object) == {2: 2, 3: 4}

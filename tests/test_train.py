@@ -163,6 +163,22 @@ def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
     torch.testing.assert_close(_weights(resumed), _weights(whole), atol=1e-6, rtol=0)
 
 
+def test_keep_epochs_keeps_each_complete_epoch_beside_last(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs=TINY_DCP,
+                      keep_epochs=True)
+    net, _ = train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    assert sorted(f.name for f in tmp_path.glob("epoch*.pt")) == ["epoch001.pt", "epoch002.pt"]
+    first, last = (torch.load(tmp_path / f, weights_only=False) for f in ("epoch001.pt", "last.pt"))
+    assert (first["epoch"], first["batch"]) == (1, 0)
+    torch.testing.assert_close(torch.load(tmp_path / "epoch002.pt", weights_only=False)["state_dict"],
+                               last["state_dict"])
+    torch.testing.assert_close(last["state_dict"], net.state_dict())
+    assert any(not torch.equal(first["state_dict"][k], v) for k, v in last["state_dict"].items())
+    train(TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP),
+          _object_samples(8), out_dir=tmp_path / "plain", progress=False, device="cpu")
+    assert not list((tmp_path / "plain").glob("epoch*.pt"))  # off by default
+
+
 def test_overfit_one_batch_reduces_the_loss():
     cfg = TrainConfig(surrogate="dcp", mode="plain", epochs=80, batch_size=8, lr=3e-3, net_kwargs=TINY_DCP)
     _, log = train(cfg, _samples(8, seed=1), progress=False, device="cpu")
