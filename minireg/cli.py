@@ -1,4 +1,4 @@
-"""The ``minireg`` command line: ``train``, ``eval`` and ``synth``.
+"""The ``minireg`` command line: ``train``, ``eval``, ``export`` and ``synth``.
 
 Only this module and :mod:`minireg.cli_args` (the flags, their types and checks) deal with flags;
 everything a command does is a library call a notebook can make too. Every flag is checked before
@@ -78,23 +78,39 @@ def cmd_train(args):
     dataset = PairDataset(listed, n_source=args.n_source, n_model=args.n_model,
                           augment=None if args.no_augment else Augment(), seed=args.seed)
     print(f"training {args.surrogate} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
-    net, log = train(config, dataset, out_dir=args.out, resume=args.resume)
+    provenance = _provenance(args, samples, split)
+    net, log = train(config, dataset, out_dir=args.out, resume=args.resume, provenance=provenance)
     if args.export:
-        _export(args, net, config, log, samples, split)
+        from .experiments import export_checkpoint
+
+        path = export_path(args.export)
+        export_checkpoint(path, net, config, log, **provenance)
+        print(f"wrote {path} and its card {path.with_suffix('.json').name}")
     return 0
 
 
-def _export(args, net, config, log, samples, split):
-    """Save a shipped-style checkpoint with its card (``eval --update-cards`` adds test metrics)."""
-    from .experiments import export_checkpoint
-
-    path = export_path(args.export)
+def _provenance(args, samples, split):
+    """What a checkpoint card records of the run: its data, points per pair and command."""
     data = {"dataset": args.data, "split": split, "pairs": len(samples)}
     if args.repeat_object:
         data["repeat_objects"] = {str(o): k for o, k in args.repeat_object}
-    points = {"n_source": args.n_source, "n_model": args.n_model}
-    export_checkpoint(path, net, config, log, data, points, shlex.join(["minireg", *sys.argv[1:]]))
-    print(f"wrote {path} and its card {path.with_suffix('.json').name}")
+    return {"data": data, "points": {"n_source": args.n_source, "n_model": args.n_model},
+            "command": shlex.join(["minireg", *args.argv])}
+
+
+def cmd_export(args):
+    """``minireg export RUN_STATE DEST``: a kept epoch (or ``last.pt``) as a checkpoint + card."""
+    from .experiments import export_run_state
+
+    path = export_path(args.dest)
+    try:
+        card = export_run_state(args.run_state, path)
+    except ValueError as e:
+        raise SystemExit(f"minireg export: error: {e}") from None
+    src = card["exported_from"]
+    print(f"wrote {path} and its card {path.with_suffix('.json').name} (from {args.run_state}: "
+          f"{src['epoch']} complete epochs + {src['batch']} batches)")
+    return 0
 
 
 def cmd_eval(args):
@@ -159,11 +175,13 @@ def cmd_synth(args):
 
 
 #: What each command runs, by its name in :func:`~minireg.cli_args.build_parser`.
-COMMANDS = {"train": cmd_train, "eval": cmd_eval, "synth": cmd_synth}
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "export": cmd_export, "synth": cmd_synth}
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # the command line a card records
     if hasattr(args, "check"):  # flags that need each other or the file system
         args.check(args)
     return COMMANDS[args.command](args)

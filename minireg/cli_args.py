@@ -139,15 +139,21 @@ def export_path(export):
     return CHECKPOINT_DIR / f"{export}.pt"
 
 
-def _check_export(parser, export):
+def _check_export(parser, export, flag="argument --export"):
     """``--export`` must name a ``.pt`` file whose folder can be made."""
     path = export_path(export)
     if path.suffix != ".pt":
-        parser.error(f"argument --export: a checkpoint name without suffix or a .pt path, "
-                     f"got {export!r}")
+        parser.error(f"{flag}: a checkpoint name without suffix or a .pt path, got {export!r}")
     problem = f"{path} is a folder" if path.is_dir() else _folder_problem(path.parent)
     if problem:
-        parser.error(f"argument --export: {problem}")
+        parser.error(f"{flag}: {problem}")
+
+
+def _check_export_command(parser, args):
+    """``export RUN_STATE DEST``: the run state must be a file, DEST a writable ``.pt``."""
+    if not Path(args.run_state).is_file():
+        parser.error(f"argument run_state: no file at {args.run_state}")
+    _check_export(parser, args.dest, "argument dest")
 
 
 def _check_train(parser, args):
@@ -242,9 +248,9 @@ def _check_eval(parser, args):
 # ---- the parser -------------------------------------------------------------------------------
 
 def build_parser():
-    """The ``minireg`` parser; ``args.command`` names the command, ``args.check`` (train, eval)
-    validates the flags that need each other or the file system."""
-    description = "The ``minireg`` command line: ``train``, ``eval`` and ``synth``."
+    """The ``minireg`` parser; ``args.command`` names the command, ``args.check`` (train, eval,
+    export) validates the flags that need each other or the file system."""
+    description = "The ``minireg`` command line: ``train``, ``eval``, ``export`` and ``synth``."
     p = argparse.ArgumentParser(prog="minireg", description=description)
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -326,6 +332,12 @@ def build_parser():
     e.add_argument("--update-cards", action="store_true",
                    help="write the shipped checkpoints' test metrics into their cards")
     e.set_defaults(check=functools.partial(_check_eval, e))
+
+    x = sub.add_parser("export", help="write a run state (last.pt, or an epochNNN.pt of "
+                       "--keep-epochs) as a checkpoint with its card")
+    x.add_argument("run_state", help="a run state file of minireg train (in its --out folder)")
+    x.add_argument("dest", help="checkpoint name (into minireg/checkpoints) or .pt path")
+    x.set_defaults(check=functools.partial(_check_export_command, x))
 
     s = sub.add_parser("synth", help="generate the minireg-synth benchmark into the data directory")
     s.add_argument("--split", nargs="+", default=["test"], choices=["train", "test"])

@@ -217,22 +217,72 @@ def checkpoint_card(name, net, config, log, data, points, machine, command):
         "points": points,  # an epoch cut by --max-minutes (or split by a resume) is not complete
         "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
         "pairs_seen": sum(e["pairs"] for e in log["epochs"]),
-        "final_loss": log["epochs"][-1]["loss"], "wall_minutes": round(log["wall_s"] / 60, 2),
+        "final_loss": log["epochs"][-1]["loss"] if log["epochs"] else None,  # None: cut in epoch 1
+        "wall_minutes": round(log["wall_s"] / 60, 2),
         "machine": machine, "command": command,
     }
 
 
-def export_checkpoint(path, net, config, log, data, points, command):
+def export_checkpoint(path, net, config, log, data, points, command, extra=None):
     """Save a shipped-style checkpoint at ``path`` (a :class:`~pathlib.Path` ending ``.pt``) with
-    its :func:`checkpoint_card` next to it; returns the card."""
+    its :func:`checkpoint_card` (updated with ``extra``) next to it; returns the card."""
     import os
     import platform
 
     machine = (f"{platform.machine()}, {os.cpu_count()} cores, {log['threads']} torch threads, "
                f"{log.get('device', 'cpu')}, torch {log['torch']}")
     card = checkpoint_card(path.stem, net, config, log, data, points, machine, command)
+    card.update(extra or {})
     save_checkpoint(path, net, config.surrogate, config.diffusion, card)
     return card
+
+
+def export_run_state(run_state, path, provenance=None):
+    """Save a training run state (``last.pt``, or an ``epochNNN.pt`` kept by ``--keep-epochs``) as
+    a shipped-style checkpoint at ``path`` (``.pt``) with its card; returns the card.
+
+    The card is the one ``minireg train --export`` writes at the end of a run, as if the run had
+    ended at that state, plus ``exported_from`` (the file, its complete epochs and the batches of
+    the next). Its ``data``, ``points`` and ``command`` are the run's ``provenance``, which
+    ``minireg train`` records in the log; pass them for a run trained without it.
+
+    Raises:
+        ValueError: naming the file, if it is not a run state, or if neither the run's log nor
+            ``provenance`` says what it was trained on.
+    """
+    from pathlib import Path
+
+    net, _, card = load_checkpoint(run_state)
+    if "run_state" not in card:
+        raise ValueError(f"{run_state} is a checkpoint, not a training run state (the last.pt or "
+                         "epochNNN.pt of a minireg train --out folder)")
+    state = card["run_state"]
+    log = state["log"]
+    provenance = provenance or log.get("provenance")
+    if not provenance:
+        raise ValueError(f"{run_state}: the run's log does not record its data and command (a run "
+                         "begun before minireg recorded them); pass provenance={'data': ..., "
+                         "'points': ..., 'command': ...} to minireg.experiments.export_run_state")
+    config = train_config(log["config"])
+    extra = {"exported_from": {"file": str(run_state), "epoch": state["epoch"],
+                               "batch": state["batch"]}}
+    if state["batch"]:  # a mid-epoch save: its batches are not in the log's epochs yet
+        done = sum(e["pairs"] for e in log["epochs"])
+        extra["pairs_seen"] = done + state["batch"] * config.batch_size * log.get("world_size", 1)
+    return export_checkpoint(Path(path), net, config, log, **provenance, extra=extra)
+
+
+def train_config(stored):
+    """The :class:`~minireg.train.TrainConfig` of a run's stored config dict (its ``log["config"]``;
+    older runs named the surrogate ``model``; fields a later minireg dropped are ignored)."""
+    from dataclasses import fields
+
+    from .train import TrainConfig, net_name
+
+    known = {f.name for f in fields(TrainConfig)}
+    kwargs = {k: v for k, v in stored.items() if k in known}
+    kwargs["surrogate"] = net_name(stored)
+    return TrainConfig(**kwargs)
 
 
 def update_cards(result, dataset, n_pairs, folder="", rows=None):

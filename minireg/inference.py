@@ -11,6 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import torch
+from torch.torch_version import TorchVersion
 
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
@@ -194,9 +195,14 @@ def save_checkpoint(path, net, model_name, diffusion, card):
 
 
 def _read_checkpoint(path, device):
-    """The dict of :data:`CHECKPOINT_KEYS` in ``path``; ``ValueError`` naming the file otherwise."""
-    try:  # weights_only: the file holds only names, plain configs and tensors
-        state = torch.load(path, map_location=device, weights_only=True)
+    """The dict of :data:`CHECKPOINT_KEYS` in ``path``; ``ValueError`` naming the file otherwise.
+
+    A training run state (``last.pt`` or a kept ``epochNNN.pt`` of :func:`~minireg.train.train`)
+    is read as the checkpoint of its weights (:func:`_from_run_state`).
+    """
+    try:  # weights_only: the file holds only names, plain configs and tensors (run states
+        with torch.serialization.safe_globals([TorchVersion]):  # before 2026-12 logged a
+            state = torch.load(path, map_location=device, weights_only=True)  # TorchVersion str)
     except EOFError:
         raise ValueError(f"checkpoint {path} cannot be read: the file is empty or truncated") \
             from None
@@ -207,10 +213,33 @@ def _read_checkpoint(path, device):
     except (OSError, RuntimeError, ValueError) as e:  # e.g. a truncated zip, a folder
         raise ValueError(f"checkpoint {path} cannot be read (corrupt or truncated?): "
                          f"{type(e).__name__}: {str(e).partition(chr(10))[0]}") from None
+    if is_run_state(state):
+        state = _from_run_state(state, path)
     problem = _checkpoint_problem(state)
     if problem:
         raise ValueError(f"{path} is not a minireg checkpoint: {problem}")
     return state
+
+
+def is_run_state(state):
+    """Whether a loaded ``.pt`` dict is a training run state (weights, optimiser and log)."""
+    return isinstance(state, dict) and {"state_dict", "optimizer", "log"} <= set(state)
+
+
+def _from_run_state(state, path):
+    """A run state as the keys :func:`save_checkpoint` writes, plus ``"run_state"``: its
+    ``file``, ``epoch`` and ``batch`` (complete epochs, then batches of the next) and ``log``."""
+    log = state["log"]
+    config = log.get("config") if isinstance(log, dict) else None
+    if not isinstance(config, dict) or "diffusion" not in config:
+        raise ValueError(f"{path} is a training run state whose log has no 'config' with a "
+                         "'diffusion' entry: it cannot be read as a checkpoint")
+    from .train import net_name  # here: inference needs none of train's data machinery
+
+    return {"net": state.get("net", net_name(config)), "net_config": state["net_config"],
+            "diffusion": config["diffusion"], "state_dict": state["state_dict"],
+            "run_state": {"file": Path(path).name, "epoch": state["epoch"],
+                          "batch": state.get("batch", 0), "log": log}}
 
 
 def _checkpoint_problem(state):
@@ -260,6 +289,11 @@ def _read_card(card_path):
 def load_checkpoint(name_or_path, expect=None, device="cpu"):
     """Load a checkpoint by shipped name (``"diff-dcp"``) or path; returns ``(net, diffusion, card)``.
 
+    The path may also be a training run state (``last.pt``, or an ``epochNNN.pt`` kept by
+    ``--keep-epochs``): its weights and diffusion config are loaded, and ``card`` is
+    ``{"run_state": {"file", "epoch", "batch", "log"}}`` (``minireg export`` turns a run state
+    into a checkpoint with a full card).
+
     Args:
         expect: optional dict of network constructor arguments the caller relies on; a mismatch
             with the stored config raises ``ValueError`` listing the differing keys.
@@ -290,7 +324,9 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
     except RuntimeError as e:
         raise ValueError(f"checkpoint {path.name} does not fit {state['net']}({cfg}): {e}") from None
     diffusion = _diffusion_config(state["diffusion"], path)
-    return net.to(device).eval(), diffusion, _read_card(path.with_suffix(".json"))
+    card = {"run_state": state["run_state"]} if "run_state" in state else \
+        _read_card(path.with_suffix(".json"))
+    return net.to(device).eval(), diffusion, card
 
 
 def __getattr__(name):

@@ -173,13 +173,19 @@ def _checksum(net):
     return float(sum(p.detach().double().sum().item() for p in net.parameters()))
 
 
-def train(config, dataset, out_dir=None, resume=False, device=None, progress=True):
+def train(config, dataset, out_dir=None, resume=False, device=None, progress=True,
+          provenance=None):
     """Train ``config.surrogate`` on ``dataset`` (a sequence of sample dicts or a ``Dataset`` of them).
 
     Writes ``out_dir/last.pt`` every epoch (network, optimiser, epoch, config) and ``out_dir/log.json``
     (loss and throughput per epoch, wall time, machine), and with ``config.keep_epochs`` a copy
     of each complete epoch's ``last.pt`` as ``epochNNN.pt``. With ``resume=True`` continues from
     ``last.pt``. Returns the trained network (unwrapped from DDP) and the log dict.
+
+    ``provenance``: optional ``{"data", "points", "command"}`` (as in a checkpoint card, see
+    :func:`~minireg.experiments.checkpoint_card`), kept in the log and so in every run state, so
+    that any of them can be exported with its full card later
+    (:func:`~minireg.experiments.export_run_state`).
     """
     rank, world = _dist_info()
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -192,7 +198,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     out_dir = Path(out_dir) if out_dir else None
     log = {"config": _config_dict(config), "epochs": [], "world_size": world,
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-           "torch": torch.__version__, "threads": torch.get_num_threads(),
+           "torch": str(torch.__version__), "threads": torch.get_num_threads(),
            "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
     start_epoch, start_batch, noise_state = 0, 0, None
     if resume and out_dir and (out_dir / "last.pt").exists():
@@ -206,6 +212,8 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
     elif config.init:
         load_init_weights(net, config.surrogate, config.init, device)
+    if provenance is not None:
+        log.setdefault("provenance", provenance)  # a resumed run keeps what it began with
     wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None

@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
@@ -13,7 +14,7 @@ def test_help_lists_the_commands():
     res = subprocess.run([sys.executable, "-m", "minireg.cli", "--help"], check=False,
                          capture_output=True, text=True)
     assert res.returncode == 0
-    for cmd in ("train", "eval", "synth"):
+    for cmd in ("train", "eval", "export", "synth"):
         assert cmd in res.stdout
 
 
@@ -226,3 +227,37 @@ def test_eval_without_root_or_models_says_what_to_set(tmp_path, monkeypatch, cap
     monkeypatch.setenv("MINIREG_DATA_DIR", str(tmp_path))
     err = _rejected(["eval", "--dataset", "lmo"], capsys)
     assert "argument --root: without --root, --dataset lmo renders its test split" in err
+
+
+def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, capsys,
+                                                                     tiny_bop_seed3):
+    from minireg.inference import load_checkpoint
+
+    run, dest = tmp_path / "run", tmp_path / "picked.pt"
+    tiny = '{"k": 8, "edge_channels": [8], "emb_dims": 8, "heads": 1, "ff_dims": 8}'
+    argv = ["train", "--data", str(tiny_bop_seed3), "--split", "train_synt", "--epochs", "2",
+            "--batch-size", "2", "--n-source", "32", "--n-model", "64", "--net-kwargs", tiny,
+            "--keep-epochs", "--out", str(run)]
+    assert main(argv) == 0
+    assert main(["export", str(run / "epoch001.pt"), str(dest)]) == 0
+    assert "1 complete epochs + 0 batches" in capsys.readouterr().out
+    net, _, card = load_checkpoint(dest)
+    assert card["exported_from"] == {"file": str(run / "epoch001.pt"), "epoch": 1, "batch": 0}
+    assert card["data"]["dataset"] == str(tiny_bop_seed3) and card["data"]["split"] == "train_synt"
+    assert card["points"] == {"n_source": 32, "n_model": 64}
+    assert card["command"].startswith("minireg train --data ") and "--keep-epochs" in card["command"]
+    assert card["epochs_completed"] == 1
+    kept, _, _ = load_checkpoint(run / "epoch001.pt")
+    for name, value in kept.state_dict().items():
+        assert torch.equal(net.state_dict()[name], value), name
+
+
+def test_export_names_a_missing_file_or_a_file_that_is_no_run_state(tmp_path, capsys):
+    missing = tmp_path / "nowhere.pt"
+    assert f"argument run_state: no file at {missing}" in \
+        _rejected(["export", str(missing), str(tmp_path / "out.pt")], capsys)
+    assert "argument dest: a checkpoint name without suffix or a .pt path" in \
+        _rejected(["export", str(CHECKPOINT_DIR / "dcp.pt"), str(tmp_path / "out.json")], capsys)
+    err = _rejected(["export", str(CHECKPOINT_DIR / "dcp.pt"), str(tmp_path / "out.pt")], capsys)
+    assert "dcp.pt is a checkpoint, not a training run state" in err
+    assert not (tmp_path / "out.pt").exists()

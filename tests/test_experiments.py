@@ -126,3 +126,51 @@ def test_exported_checkpoint_loads_with_its_card(tmp_path):
     assert stored == card and diffusion == config.diffusion
     assert loaded.config() == net.config()
     assert experiments.card_points(stored) == {"n_source": 8, "n_model": None}
+
+
+def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
+    from minireg.train import train
+
+    samples = [{"source": torch.randn(16, 3) * 0.05, "model": torch.randn(32, 3) * 0.05,
+                "H0": torch.eye(4)} for _ in range(6)]
+    config = TrainConfig(surrogate="dcp", epochs=1, batch_size=2, checkpoint_minutes=1e-9,
+                         net_kwargs={"k": 4, "edge_channels": [8], "emb_dims": 8, "heads": 1,
+                                     "ff_dims": 8})
+    given = {"data": {"dataset": "mine", "split": "train", "pairs": 6},
+             "points": {"n_source": None, "n_model": None}, "command": "minireg train ..."}
+
+    class Cut(Exception):
+        pass
+
+    class CutAfter(list):  # a session that ends inside the epoch: the last save is mid-epoch
+        reads = 0
+
+        def __getitem__(self, i):
+            self.reads += 1
+            if self.reads > 4:  # in the third batch
+                raise Cut
+            return super().__getitem__(i)
+
+    with pytest.raises(Cut):
+        train(config, CutAfter(samples), out_dir=tmp_path / "run", progress=False, device="cpu")
+    state = tmp_path / "run" / "last.pt"
+    with pytest.raises(ValueError, match=r"last\.pt: the run's log does not record its data"):
+        experiments.export_run_state(state, tmp_path / "a.pt")
+    card = experiments.export_run_state(state, tmp_path / "a.pt", provenance=given)
+    assert card["exported_from"] == {"file": str(state), "epoch": 0, "batch": 2}
+    assert (card["epochs_completed"], card["pairs_seen"]) == (0, 4)  # 2 batches of 2
+    assert {k: card[k] for k in given} == given and card["name"] == "a"
+    assert inference.load_checkpoint(tmp_path / "a.pt")[2] == card
+    with pytest.raises(ValueError, match=r"dcp\.pt is a checkpoint, not a training run state"):
+        experiments.export_run_state(inference.CHECKPOINT_DIR / "dcp.pt", tmp_path / "b.pt")
+    # a run given its provenance keeps it in every state
+    train(config, samples, out_dir=tmp_path / "run2", progress=False, device="cpu",
+          provenance=given)
+    card = experiments.export_run_state(tmp_path / "run2" / "last.pt", tmp_path / "c.pt")
+    assert card["data"] == given["data"] and card["epochs_completed"] == 1
+
+
+def test_train_config_reads_older_stored_configs():
+    config = experiments.train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
+                                       "diffusion": {"T": 50}})
+    assert (config.surrogate, config.mode, config.diffusion.T) == ("rpmnet", "plain", 50)

@@ -377,3 +377,26 @@ def test_init_starts_from_a_checkpoint_and_rejects_another_config(tmp_path):
     load_init_weights(rescaled, "dcp", path)
     torch.testing.assert_close(_weights(rescaled), _weights(net))
     assert rescaled.config()["model_radius"] == 0.1
+
+
+def test_a_run_state_loads_as_a_checkpoint_of_its_weights(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs=TINY_DCP,
+                      diffusion=DiffusionConfig(inference_steps=3), keep_epochs=True)
+    net, log = train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    assert isinstance(log["torch"], str) and type(log["torch"]) is str  # plain data in the state
+    first = torch.load(tmp_path / "epoch001.pt", weights_only=False)
+    loaded, diffusion, card = load_checkpoint(tmp_path / "epoch001.pt")
+    assert diffusion == cfg.diffusion and loaded.config() == net.config()
+    assert {k: card["run_state"][k] for k in ("file", "epoch", "batch")} == \
+        {"file": "epoch001.pt", "epoch": 1, "batch": 0}
+    assert card["run_state"]["log"]["epochs"] == first["log"]["epochs"]
+    for name, value in first["state_dict"].items():
+        assert torch.equal(loaded.state_dict()[name], value), name
+    # states written before the log held str(torch.__version__) hold a TorchVersion: still read
+    first["log"]["torch"] = torch.__version__
+    torch.save(first, tmp_path / "older.pt")
+    assert load_checkpoint(tmp_path / "older.pt")[2]["run_state"]["epoch"] == 1
+    del first["log"]["config"]
+    torch.save(first, tmp_path / "no_config.pt")
+    with pytest.raises(ValueError, match=r"no_config\.pt is a training run state whose log has no"):
+        load_checkpoint(tmp_path / "no_config.pt")
