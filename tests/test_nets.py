@@ -117,6 +117,13 @@ def test_attend_equals_the_multihead_attention_module(n_memory):
                                    attn(query, memory, memory, need_weights=False)[0])
 
 
+@pytest.mark.parametrize("kwargs", [{"bias": False}, {"kdim": 8}, {"add_bias_kv": True}])
+def test_attend_refuses_a_module_it_would_compute_wrongly(kwargs):
+    with pytest.raises(ValueError, match="packed input weights and biases"):
+        attend(nn.MultiheadAttention(12, 2, batch_first=True, **kwargs), torch.zeros(1, 3, 12),
+               torch.zeros(1, 3, 12))
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_weighted_procrustes_recovers_a_known_transform(dtype):
     g = torch.Generator().manual_seed(3)

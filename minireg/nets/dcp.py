@@ -154,11 +154,15 @@ def attend(attn, query, memory):
     """``attn(query, memory, memory)`` of an ``nn.MultiheadAttention`` (``batch_first``, no masks),
     computed with ``F.scaled_dot_product_attention``: ``(B, Q, d)``, ``(B, K, d)`` -> ``(B, Q, d)``.
 
-    Same weights, same result up to rounding. Why not call the module: in inference, torch sends
+    Same weights, same result up to rounding (for the module's defaults, which DCP uses: packed
+    input weights with biases, no extra key/value biases; others raise ``ValueError``). Why not call the module: in inference, torch sends
     self-attention through its fused fast path, which on CPU at these sizes (d = 48, 2 heads,
     512 points) runs plain batched matmuls, slower than the flash-attention kernel the module uses
     for cross-attention (``tests/benchmarks/bench_nets.py``, its ``attention_b1`` rows).
     """
+    if attn.in_proj_weight is None or attn.in_proj_bias is None or attn.bias_k is not None:
+        raise ValueError("attend needs an nn.MultiheadAttention with packed input weights and "
+                         "biases (kdim = vdim = embed_dim, bias=True, add_bias_kv=False)")
     d, h = attn.embed_dim, attn.num_heads
     w_q, w_kv = attn.in_proj_weight.split([d, 2 * d])
     b_q, b_kv = attn.in_proj_bias.split([d, 2 * d])
