@@ -95,7 +95,7 @@ def _provenance(args, samples, split):
     if args.repeat_object:
         data["repeat_objects"] = {str(o): k for o, k in args.repeat_object}
     return {"data": data, "points": {"n_source": args.n_source, "n_model": args.n_model},
-            "command": shlex.join(["minireg", *args.argv])}
+            "command": shlex.join(["minireg", *getattr(args, "argv", sys.argv[1:])])}
 
 
 def cmd_export(args):

@@ -9,6 +9,7 @@ functions here, which a notebook can call too.
 import itertools
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -250,8 +251,6 @@ def export_run_state(run_state, path, provenance=None):
         ValueError: naming the file, if it is not a run state, or if neither the run's log nor
             ``provenance`` says what it was trained on.
     """
-    from pathlib import Path
-
     net, _, card = load_checkpoint(run_state)
     if "run_state" not in card:
         raise ValueError(f"{run_state} is a checkpoint, not a training run state (the last.pt or "

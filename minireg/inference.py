@@ -200,9 +200,10 @@ def _read_checkpoint(path, device):
     A training run state (``last.pt`` or a kept ``epochNNN.pt`` of :func:`~minireg.train.train`)
     is read as the checkpoint of its weights (:func:`_from_run_state`).
     """
-    try:  # weights_only: the file holds only names, plain configs and tensors (run states
-        with torch.serialization.safe_globals([TorchVersion]):  # before 2026-12 logged a
-            state = torch.load(path, map_location=device, weights_only=True)  # TorchVersion str)
+    try:  # weights_only: the file holds only names, plain configs and tensors; TorchVersion is
+        # the str subclass that run states before 2026-12 logged as the torch version
+        with torch.serialization.safe_globals([TorchVersion]):
+            state = torch.load(path, map_location=device, weights_only=True)
     except EOFError:
         raise ValueError(f"checkpoint {path} cannot be read: the file is empty or truncated") \
             from None

@@ -154,11 +154,12 @@ def attend(attn, query, memory):
     """``attn(query, memory, memory)`` of an ``nn.MultiheadAttention`` (``batch_first``, no masks),
     computed with ``F.scaled_dot_product_attention``: ``(B, Q, d)``, ``(B, K, d)`` -> ``(B, Q, d)``.
 
-    Same weights, same result up to rounding (for the module's defaults, which DCP uses: packed
-    input weights with biases, no extra key/value biases; others raise ``ValueError``). Why not call the module: in inference, torch sends
-    self-attention through its fused fast path, which on CPU at these sizes (d = 48, 2 heads,
-    512 points) runs plain batched matmuls, slower than the flash-attention kernel the module uses
-    for cross-attention (``tests/benchmarks/bench_nets.py``, its ``attention_b1`` rows).
+    Same weights, same result up to rounding, for the module's defaults, which DCP uses (packed
+    input weights with biases, no extra key/value biases; other modules raise ``ValueError``).
+    Why not call the module: in inference, torch sends self-attention through its fused fast
+    path, which on CPU at these sizes (d = 48, 2 heads, 512 points) runs plain batched matmuls,
+    slower than the flash-attention kernel the module uses for cross-attention
+    (``tests/benchmarks/bench_nets.py``, its ``attention_b1`` rows).
     """
     if attn.in_proj_weight is None or attn.in_proj_bias is None or attn.bias_k is not None:
         raise ValueError("attend needs an nn.MultiheadAttention with packed input weights and "
