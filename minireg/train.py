@@ -149,10 +149,13 @@ def load_init_weights(net, surrogate, path, device="cpu"):
     """Copy the weights of the checkpoint at ``path`` (shipped ``.pt`` or a run's ``last.pt``) into
     ``net``, a ``surrogate`` (``"dcp"``, ...). Raises ``ValueError`` naming the file if it holds no
     weights, another network or another config."""
-    state = torch.load(path, map_location=device, weights_only=False)
-    if not isinstance(state, dict) or "state_dict" not in state or "net_config" not in state:
-        raise ValueError(f"init {path}: not a minireg checkpoint or run state (no weights/config)")
-    name, stored = str(state.get("net", "")).lower(), state["net_config"]
+    from .inference import _read_checkpoint  # the one reader of checkpoints and run states
+
+    try:
+        state = _read_checkpoint(Path(path), device)
+    except ValueError as e:
+        raise ValueError(f"init {path}: {e}") from None
+    name, stored = state["net"].lower(), state["net_config"]
     ours = net.config()
     differ = {key for key in stored.keys() | ours.keys() if stored.get(key) != ours.get(key)}
     if name != surrogate.lower() or differ - set(net.weightless_options):

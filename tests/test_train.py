@@ -364,6 +364,12 @@ def test_init_starts_from_a_checkpoint_and_rejects_another_config(tmp_path):
     fresh = build_surrogate("dcp", **TINY_DCP)
     load_init_weights(fresh, "dcp", path)
     torch.testing.assert_close(_weights(fresh), _weights(net))
+    from_state = build_surrogate("dcp", **TINY_DCP)  # a run state reads the same way
+    load_init_weights(from_state, "dcp", tmp_path / "a" / "last.pt")
+    torch.testing.assert_close(_weights(from_state), _weights(net))
+    (tmp_path / "notes.pt").write_text("not a checkpoint")
+    with pytest.raises(ValueError, match=r"init .*notes\.pt.*cannot be read"):
+        load_init_weights(from_state, "dcp", tmp_path / "notes.pt")
     zero = TrainConfig(surrogate="dcp", mode="diffusion", epochs=0, net_kwargs=TINY_DCP, init=str(path))
     started, _ = train(zero, _samples(8), progress=False, device="cpu")
     torch.testing.assert_close(_weights(started), _weights(net))  # no epoch: the init weights
