@@ -119,15 +119,22 @@ def cmd_eval(args):
     from .experiments import paired_lines, table1_methods, update_cards
 
     entry = get_dataset(args.dataset)
-    samples, _ = _samples(args.dataset, args.root, "test", args.limit)
-    methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
-                                    args.starts)
+    samples, _ = _samples(args.dataset, args.root, args.split, args.limit)
+    chosen = dict(args.checkpoint or [])
+    try:
+        methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
+                                        args.starts, checkpoints=chosen)
+    except (FileNotFoundError, TypeError, ValueError) as e:
+        raise SystemExit(f"minireg: error: --checkpoint: {e}") from None
     for note in notes:
         print(note)
+    for row, path in chosen.items():
+        print(f"{row}: {path} (--checkpoint), not the shipped checkpoint")
     if not methods:
         raise SystemExit("nothing to evaluate: no checkpoints and no baselines")
-    name = entry.title(real=args.root is not None)
-    print(f"evaluating {len(methods)} methods on {len(samples)} {name} test pairs")
+    title = entry.title(real=args.root is not None)
+    name = title if args.split == "test" else f"{title} {args.split}"  # the table's column
+    print(f"evaluating {len(methods)} methods on {len(samples)} {title} {args.split} pairs")
     if args.starts > 1:
         print(f"learned rows: {args.starts} starts per pair, the best fit kept (--starts; not in "
               "the paper, see minireg.starts)")

@@ -33,6 +33,15 @@ def _number(text, convert, ok, allowed):
     return value
 
 
+def row_checkpoint(text):
+    """``ROW=PATH`` (``eval --checkpoint``) -> ``(row, path)``; both parts non-empty."""
+    row, sep, path = str(text).partition("=")
+    if not sep or not row.strip() or not path.strip():
+        raise argparse.ArgumentTypeError(f"must be ROW=PATH (e.g. Diff-DCP=runs/x/epoch003.pt), "
+                                         f"got {text!r}")
+    return row.strip(), path.strip()
+
+
 def positive_int(text):
     """An integer >= 1 (counts: epochs, pairs, points, steps, batch sizes)."""
     return _number(text, int, lambda v: v >= 1, "an integer >= 1")
@@ -198,15 +207,36 @@ def _check_methods(parser, names, no_baselines):
                      "can not run with --no-baselines")
 
 
-def _check_models(parser, dataset):
+def _check_models(parser, dataset, split="test"):
     """A render needs the dataset's object models (``MINIREG_BOP_MODELS`` or a download)."""
     from .data.models import bop_models_dir
 
     try:
         bop_models_dir(dataset)
     except FileNotFoundError as e:
-        parser.error(f"argument --root: without --root, --dataset {dataset} renders its test "
+        parser.error(f"argument --root: without --root, --dataset {dataset} renders its {split} "
                      f"split from the object models, and {e}")
+
+
+def _check_checkpoints(parser, args):
+    """``eval --checkpoint ROW=PATH``: a Table 1 learned row (once each) that this run scores,
+    and a file; and no ``--update-cards``, whose cards describe the shipped files."""
+    from .inference import SHIPPED
+
+    rows = [row for row, _ in args.checkpoint]
+    for row, path in args.checkpoint:
+        if row not in SHIPPED:
+            parser.error(f"argument --checkpoint: unknown row {row!r}; choose from "
+                         f"{', '.join(map(repr, SHIPPED))}")
+        if rows.count(row) > 1:
+            parser.error(f"argument --checkpoint: row {row!r} given more than once")
+        if args.methods and row not in args.methods:
+            parser.error(f"argument --checkpoint: row {row!r} is not among --methods")
+        if not Path(path).is_file():
+            parser.error(f"argument --checkpoint: no checkpoint file at {path} (row {row!r})")
+    if args.update_cards:
+        parser.error("argument --update-cards: the cards describe the shipped checkpoints; "
+                     "run it without --checkpoint")
 
 
 def _check_eval(parser, args):
@@ -223,11 +253,20 @@ def _check_eval(parser, args):
             parser.error(f"argument --root: --dataset {args.dataset} needs --root DIR (the BOP "
                          f"dataset folder); download it with data_scripts/download_bop.py "
                          f"--dataset {args.dataset}")
-        _check_models(parser, args.dataset)
+        _check_models(parser, args.dataset, args.split)
     else:
         _check_root(parser, "--root", args.root)
+        if args.split == "val":
+            parser.error("argument --split: a BOP download has no val split; val is the "
+                         "render's (run without --root)")
     if args.methods:
         _check_methods(parser, args.methods, args.no_baselines)
+    if args.checkpoint:
+        _check_checkpoints(parser, args)
+    if args.split == "val" and (args.update_cards or args.bop_results):
+        flag = "--update-cards" if args.update_cards else "--bop-results"
+        parser.error(f"argument {flag}: only with the test split (it records test results); "
+                     "run it without --split val")
     if args.starts > 1 and args.update_cards:
         parser.error("argument --update-cards: the cards hold the paper's single-start test "
                      "metrics; run it without --starts")
@@ -312,7 +351,14 @@ def build_parser():
     e = sub.add_parser("eval", help="evaluate shipped checkpoints and baselines (Table 1 layout)")
     e.add_argument("--dataset", choices=["synth", "tudl", "lm", "lmo"], default="synth")
     e.add_argument("--root", default=None, help="BOP dataset folder for tudl/lm/lmo")
+    e.add_argument("--split", choices=["test", "val"], default="test",
+                   help="the pairs to score: test (default), or the render's val split, where "
+                        "epochs and settings are chosen")
     e.add_argument("--methods", nargs="+", default=None, help="row names to run (default: all)")
+    e.add_argument("--checkpoint", action="append", type=row_checkpoint, default=None,
+                   metavar="ROW=PATH",
+                   help="run this checkpoint, or a run state of minireg train (last.pt, "
+                        "epochNNN.pt), as ROW instead of the shipped one; repeatable")
     e.add_argument("--starts", type=int, choices=[1, 4, 12, 24], default=1,
                    help="registrations per pair for the learned rows, from the scan turned by a "
                         "rotation group; the best fit to the model is kept (default 1: the "

@@ -16,6 +16,7 @@ from tqdm.auto import tqdm
 
 from .evaluate import evaluate
 from .inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+from .nets import surrogate_class
 
 #: Shipped checkpoints, by the row names of the paper's Table 1.
 SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNet": "diff-rpmnet"}
@@ -30,7 +31,7 @@ def card_points(card):
     return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
-def shipped_methods(names=None, steps=None, folder="", starts=1):
+def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=None):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
     ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
@@ -41,22 +42,38 @@ def shipped_methods(names=None, steps=None, folder="", starts=1):
         folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
         starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
+        checkpoints: optional ``{row: path}``: run that checkpoint or training run state
+            (``epochNNN.pt``, to choose an epoch on val) as the row instead of the shipped one.
+    Raises:
+        ValueError: a ``checkpoints`` row that is not in :data:`SHIPPED`.
+        TypeError: a ``checkpoints`` file that holds another network than its row's (a DCP for
+            ``"Diff-RPMNet"``).
     """
+    checkpoints = dict(checkpoints or {})
+    unknown = sorted(set(checkpoints) - set(SHIPPED))
+    if unknown:
+        raise ValueError(f"checkpoints: unknown row(s) {unknown}; rows are {list(SHIPPED)}")
     methods, missing = {}, []
     for row, stem in SHIPPED.items():
         if names and row not in names:
             continue
         ckpt = f"{folder}/{stem}" if folder else stem
-        if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
+        if row in checkpoints:
+            ckpt = checkpoints[row]
+        elif not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
             missing.append(row)
             continue
         net, diffusion, card = load_checkpoint(ckpt)
+        network = stem.removeprefix("diff-")
+        if not isinstance(net, surrogate_class(network)):
+            raise TypeError(f"checkpoints: {ckpt} holds {type(net).__name__} weights, not the "
+                             f"{row} row's {surrogate_class(network).__name__}")
         n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
         methods[row] = Registrar(net, diffusion, steps=n, starts=starts, **card_points(card))
     return methods, missing
 
 
-def table1_methods(names=None, folder="", baselines=True, starts=1):
+def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
@@ -64,10 +81,12 @@ def table1_methods(names=None, folder="", baselines=True, starts=1):
         folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
         baselines: add the classical rows (skipped, with a note, when Open3D is missing).
         starts: each learned row's registrations per pair (:mod:`minireg.starts`; 1: the paper's).
+        checkpoints: ``{row: path}`` run in place of the shipped ones (see :func:`shipped_methods`).
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
-    methods, missing = shipped_methods(names, folder=folder, starts=starts)
+    methods, missing = shipped_methods(names, folder=folder, starts=starts,
+                                       checkpoints=checkpoints)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
     if baselines:
         from .baselines import classical_methods  # imports Open3D, which prints in Jupyter

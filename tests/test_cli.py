@@ -6,6 +6,7 @@ import torch
 
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
+from minireg.evaluate import EvalResult
 from minireg.experiments import SHIPPED
 from minireg.inference import CHECKPOINT_DIR
 
@@ -147,6 +148,12 @@ BAD_FLAGS = [  # (argv, the flag, what the message must say)
     (["eval", "--methods", "Bogus", "DCP"], "--methods", "unknown 'Bogus'; choose from 'DCP'"),
     (["eval", "--methods"], "--methods", "expected at least one argument"),
     (["eval", "--methods", "ICP", "--no-baselines"], "--methods", "can not run with --no-baselines"),
+    (["eval", "--split", "train"], "--split", "invalid choice: 'train'"),
+    (["eval", "--split", "val", "--update-cards"], "--update-cards", "only with the test split"),
+    (["eval", "--split", "val", "--bop-results", "."], "--bop-results", "only with the test split"),
+    (["eval", "--checkpoint", "Diff-DCP"], "--checkpoint", "must be ROW=PATH"),
+    (["eval", "--checkpoint", "ICP=x.pt"], "--checkpoint", "unknown row 'ICP'; choose from 'DCP'"),
+    (["eval", "--checkpoint", "DCP=no_such.pt"], "--checkpoint", "no checkpoint file at no_such.pt"),
 ]
 
 
@@ -156,6 +163,37 @@ def test_bad_flag_is_one_line_naming_it(argv, flag, allowed, capsys):
     err = _rejected(argv, capsys)
     assert f"argument {flag}: " in err and allowed in err
     assert err.strip().splitlines()[-1].startswith(f"minireg {argv[0]}: error: argument {flag}")
+
+
+def test_chosen_checkpoint_flags_that_contradict_each_other(tmp_path, capsys):
+    ckpt = tmp_path / "epoch001.pt"
+    ckpt.write_bytes(b"")  # only its existence is checked before the run
+    twice = ["eval", "--checkpoint", f"DCP={ckpt}", "--checkpoint", f"DCP={ckpt}"]
+    assert "argument --checkpoint: row 'DCP' given more than once" in _rejected(twice, capsys)
+    other = ["eval", "--methods", "Diff-DCP", "--checkpoint", f"DCP={ckpt}"]
+    assert "argument --checkpoint: row 'DCP' is not among --methods" in _rejected(other, capsys)
+    cards = ["eval", "--checkpoint", f"DCP={ckpt}", "--update-cards"]
+    assert "argument --update-cards: the cards describe the shipped" in _rejected(cards, capsys)
+    real = ["eval", "--dataset", "tudl", "--root", str(tmp_path), "--split", "val"]
+    assert "argument --split: a BOP download has no val split" in _rejected(real, capsys)
+
+
+@pytest.mark.skipif(not (CHECKPOINT_DIR / "dcp.pt").exists(), reason="checkpoints not shipped")
+def test_eval_scores_a_chosen_checkpoint_on_val_as_the_shipped_one(tmp_path, capsys):
+    common = ["eval", "--split", "val", "--limit", "2", "--no-baselines", "--quiet",
+              "--methods", "DCP"]
+    assert main([*common, "--out", str(tmp_path / "shipped.json")]) == 0
+    shipped = capsys.readouterr().out
+    path = CHECKPOINT_DIR / "dcp.pt"
+    assert main([*common, "--checkpoint", f"DCP={path}", "--out", str(tmp_path / "chosen.json")]) == 0
+    chosen = capsys.readouterr().out
+    assert "on 2 minireg-synth val pairs" in shipped and "| minireg-synth val 5°" in shipped
+    assert f"DCP: {path} (--checkpoint), not the shipped checkpoint" in chosen
+    errors = [EvalResult.from_json(tmp_path / f).values("DCP", "re_deg") for f in
+              ("shipped.json", "chosen.json")]
+    assert torch.equal(*errors)
+    with pytest.raises(SystemExit, match="holds RPMNet weights, not the DCP row's DCP"):
+        main([*common, "--checkpoint", f"DCP={CHECKPOINT_DIR / 'rpmnet.pt'}"])
 
 
 def test_missing_root_or_data_folder_is_named(tmp_path, capsys):

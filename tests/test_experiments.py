@@ -40,6 +40,21 @@ def test_missing_checkpoints_are_listed_not_dropped(tmp_path, monkeypatch):
     assert methods == {} and notes == ["note: no shipped checkpoint for DCP, Diff-DCP"]
 
 
+def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
+                                                checkpoints={"Diff-DCP": tmp_path / "mine.pt"})
+    assert list(methods) == ["Diff-DCP"] and notes == ["note: no shipped checkpoint for DCP"]
+    assert methods["Diff-DCP"].steps == DiffusionConfig().inference_steps
+    assert methods["Diff-DCP"].net.config() == dcp.config()
+    with pytest.raises(TypeError, match=r"mine.pt holds DCP weights, not the Diff-RPMNet row's"):
+        experiments.shipped_methods(checkpoints={"Diff-RPMNet": tmp_path / "mine.pt"})
+    with pytest.raises(ValueError, match=r"unknown row\(s\) \['ICP'\]"):
+        experiments.shipped_methods(checkpoints={"ICP": tmp_path / "mine.pt"})
+
+
 def test_unknown_ablation_block_is_named():
     if not (inference.CHECKPOINT_DIR / "diff-dcp.pt").exists():
         pytest.skip("checkpoints not shipped")
