@@ -6,6 +6,7 @@ any data is built or any network trained: a bad value ends in one ``usage ... er
 --flag: ...`` line (exit code 2), never in a traceback.
 """
 
+import json
 import shlex
 import sys
 import time
@@ -104,12 +105,14 @@ def cmd_export(args):
 
     path = export_path(args.dest)
     try:
-        card = export_run_state(args.run_state, path)
+        card = export_run_state(args.run_state, path, net_options=args.net_options)
     except ValueError as e:
         raise SystemExit(f"minireg export: error: {e}") from None
     src = card["exported_from"]
     print(f"wrote {path} and its card {path.with_suffix('.json').name} (from {args.run_state}: "
           f"{src['epoch']} complete epochs + {src['batch']} batches)")
+    if args.net_options:
+        print(f"with net options {json.dumps(args.net_options)} (net_config; card: net_options)")
     return 0
 
 

@@ -383,6 +383,9 @@ def build_parser():
                        "--keep-epochs) as a checkpoint with its card")
     x.add_argument("run_state", help="a run state file of minireg train (in its --out folder)")
     x.add_argument("dest", help="checkpoint name (into minireg/checkpoints) or .pt path")
+    x.add_argument("--net-options", type=json_object, default=None, metavar="JSON",
+                   help="weightless network options to set in the checkpoint, chosen on val "
+                        "after training, e.g. '{\"num_iter_reverse\": 5}' for RPMNet")
     x.set_defaults(check=functools.partial(_check_export_command, x))
 
     s = sub.add_parser("synth", help="generate the minireg-synth benchmark into the data directory")

@@ -257,7 +257,7 @@ def export_checkpoint(path, net, config, log, data, points, command, extra=None)
     return card
 
 
-def export_run_state(run_state, path, provenance=None):
+def export_run_state(run_state, path, provenance=None, net_options=None):
     """Save a training run state (``last.pt``, or an ``epochNNN.pt`` kept by ``--keep-epochs``) as
     a shipped-style checkpoint at ``path`` (``.pt``) with its card; returns the card.
 
@@ -265,12 +265,17 @@ def export_run_state(run_state, path, provenance=None):
     ended at that state, plus ``exported_from`` (the file, its complete epochs and the batches of
     the next). Its ``data``, ``points`` and ``command`` are the run's ``provenance``, which
     ``minireg train`` records in the log; pass them for a run trained without it.
+    ``net_options``: weightless options set in the exported network
+    (:meth:`~minireg.nets.base.Surrogate.with_options`, e.g. ``{"num_iter_reverse": 5}`` chosen
+    on val); the card lists them as ``net_options``.
 
     Raises:
-        ValueError: naming the file, if it is not a run state, or if neither the run's log nor
-            ``provenance`` says what it was trained on.
+        ValueError: naming the file, if it is not a run state, if neither the run's log nor
+            ``provenance`` says what it was trained on, or if an option is not weightless.
     """
     net, _, card = load_checkpoint(run_state)
+    if net_options:
+        net = net.with_options(**net_options)
     if "run_state" not in card:
         raise ValueError(f"{run_state} is a checkpoint, not a training run state (the last.pt or "
                          "epochNNN.pt of a minireg train --out folder)")
@@ -284,6 +289,8 @@ def export_run_state(run_state, path, provenance=None):
     config = train_config(log["config"])
     extra = {"exported_from": {"file": str(run_state), "epoch": state["epoch"],
                                "batch": state["batch"]}}
+    if net_options:
+        extra["net_options"] = dict(net_options)
     if state["batch"]:  # a mid-epoch save: its batches are not in the log's epochs yet
         done = sum(e["pairs"] for e in log["epochs"])
         extra["pairs_seen"] = done + state["batch"] * config.batch_size * log.get("world_size", 1)

@@ -288,6 +288,17 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
     kept, _, _ = load_checkpoint(run / "epoch001.pt")
     for name, value in kept.state_dict().items():
         assert torch.equal(net.state_dict()[name], value), name
+    scaled = tmp_path / "scaled.pt"  # a weightless option chosen after training
+    assert main(["export", str(run / "epoch001.pt"), str(scaled), "--net-options",
+                 '{"model_radius": 0.1}']) == 0
+    assert 'with net options {"model_radius": 0.1}' in capsys.readouterr().out
+    net2, _, card2 = load_checkpoint(scaled)
+    assert net2.model_radius == 0.1 and card2["net_options"] == {"model_radius": 0.1}
+    assert card2["net_config"] == {**card["net_config"], "model_radius": 0.1}
+    assert all(torch.equal(net2.state_dict()[k], v) for k, v in net.state_dict().items())
+    err = _rejected(["export", str(run / "epoch001.pt"), str(scaled), "--net-options",
+                     '{"emb_dims": 16}'], capsys)
+    assert "DCP.with_options: ['emb_dims'] not among its weightless options" in err
 
 
 def test_export_names_a_missing_file_or_a_file_that_is_no_run_state(tmp_path, capsys):

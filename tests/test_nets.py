@@ -401,6 +401,24 @@ def test_rpmnet_without_attention_keeps_its_config_and_weights():
     assert any(n.startswith("context.") for n, _ in attended.named_parameters())
 
 
+def test_with_options_changes_a_weightless_option_and_keeps_the_weights():
+    torch.manual_seed(0)
+    net = RPMNet(num_iter_train=2).eval()
+    chosen = net.with_options(num_iter_reverse=4)
+    assert chosen is not net and not chosen.training
+    assert chosen.config() == {**net.config(), "num_iter_reverse": 4}
+    assert all(torch.equal(chosen.state_dict()[k], v) for k, v in net.state_dict().items())
+    assert chosen.reverse_kwargs(5) == {"num_iter": 4} and net.reverse_kwargs(5) == {"num_iter": 2}
+    X, M = torch.randn(1, 64, 3) * 0.05, torch.randn(1, 128, 3) * 0.05
+    with torch.no_grad():  # one call keeps num_iter_eval: the same network, the same output
+        assert torch.equal(chosen(X, M), net(X, M))
+    assert net.train().with_options(num_iter_eval=3).training
+    with pytest.raises(ValueError, match=r"RPMNet.with_options: \['feat_dim'\] not among its"):
+        net.with_options(feat_dim=16)
+    with pytest.raises(ValueError, match="'num_iter_reverse' must be None or >= 1"):
+        net.with_options(num_iter_reverse=0)
+
+
 def test_rpmnet_inner_iterations_inside_the_reverse_process():
     """``num_iter_reverse`` (a per-checkpoint setting) replaces ``num_iter_train`` inside a
     several-step reverse process only; without it the config has no such key."""

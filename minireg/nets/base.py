@@ -88,6 +88,20 @@ class Surrogate(nn.Module):
         """Extra options for every call inside a ``steps``-step reverse process (default none)."""
         return {}
 
+    def with_options(self, **options):
+        """A copy of this network with the same weights and some :attr:`weightless_options`
+        changed, e.g. ``rpmnet.with_options(num_iter_reverse=5)``: a setting chosen on val after
+        training. Same device and train / eval mode; ``ValueError`` names an option that is not
+        weightless (one that would need other weights)."""
+        other = sorted(set(options) - set(self.weightless_options))
+        if other:
+            raise ValueError(f"{type(self).__name__}.with_options: {other} not among its "
+                             f"weightless options {list(self.weightless_options)}")
+        net = type(self)(**{**self.config(), **options})
+        net.load_state_dict(self.state_dict())
+        device = next(self.parameters(), torch.empty(0)).device
+        return net.to(device).train(self.training)
+
     def check_model_features(self, features, model):
         """``features`` if it is this network's cache of exactly ``model``; else ``TypeError`` (not
         its cache type) or ``ValueError`` (another cloud)."""
