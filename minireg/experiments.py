@@ -26,8 +26,10 @@ SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNe
 
 def card_points(card):
     """``{"n_source", "n_model"}`` a checkpoint is evaluated with: its card's ``inference_points``
-    (chosen on the validation render) if it has them, else the points it was trained with."""
-    pts = card.get("inference_points") or card.get("points") or {}
+    (chosen on the validation render) if it has them, else the points it was trained with (for a
+    training run state, those its log's provenance records: what its export's card would say)."""
+    provenance = card.get("run_state", {}).get("log", {}).get("provenance") or {}
+    pts = card.get("inference_points") or card.get("points") or provenance.get("points") or {}
     return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 

@@ -7,7 +7,7 @@ import torch
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
 from minireg.evaluate import EvalResult
-from minireg.experiments import SHIPPED
+from minireg.experiments import SHIPPED, card_points
 from minireg.inference import CHECKPOINT_DIR
 
 
@@ -285,7 +285,8 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
     assert card["points"] == {"n_source": 32, "n_model": 64}
     assert card["command"].startswith("minireg train --data ") and "--keep-epochs" in card["command"]
     assert card["epochs_completed"] == 1
-    kept, _, _ = load_checkpoint(run / "epoch001.pt")
+    kept, _, kept_card = load_checkpoint(run / "epoch001.pt")
+    assert card_points(kept_card) == card_points(card) == {"n_source": 32, "n_model": 64}
     for name, value in kept.state_dict().items():
         assert torch.equal(net.state_dict()[name], value), name
     scaled = tmp_path / "scaled.pt"  # a weightless option chosen after training
