@@ -222,7 +222,8 @@ class RPMNet(Surrogate):
         process, whose steps already iterate, it runs ``num_iter_reverse`` per step, by default
         ``num_iter_train``: chosen on minireg-synth's validation render (``bench_ablation.py
         --split val``; results in ``tests/benchmarks/results/``). A checkpoint may store its own,
-        chosen on its dataset's val split (``bench_first_step.py --num-iter``). A one-step
+        chosen on its dataset's val split and set with ``minireg export --net-options`` (the
+        TUD-L Diff-RPMNet stores 5: ``choose_tudl_diff_rpmnet_val.md``). A one-step
         registration keeps ``num_iter_eval``.
         """
         if steps <= 1:
