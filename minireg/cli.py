@@ -128,6 +128,8 @@ def cmd_eval(args):
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
                                         args.starts, checkpoints=chosen)
     except (FileNotFoundError, TypeError, ValueError) as e:
+        if not chosen:  # the shipped rows alone raise none of these: a bug, not a bad flag
+            raise
         raise SystemExit(f"minireg: error: --checkpoint: {e}") from None
     for note in notes:
         print(note)

@@ -66,10 +66,10 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
             missing.append(row)
             continue
         net, diffusion, card = load_checkpoint(ckpt)
-        network = stem.removeprefix("diff-")
-        if not isinstance(net, surrogate_class(network)):
+        network = surrogate_class(stem.removeprefix("diff-"))
+        if not isinstance(net, network):
             raise TypeError(f"checkpoints: {ckpt} holds {type(net).__name__} weights, not the "
-                             f"{row} row's {surrogate_class(network).__name__}")
+                             f"{row} row's {network.__name__}")
         n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
         methods[row] = Registrar(net, diffusion, steps=n, starts=starts, **card_points(card))
     return methods, missing
