@@ -178,13 +178,14 @@ class ClassicalMethod(RegistrationMethod):
 
     Attributes:
         name: display name (a Table 1 row).
-        global_step: ``None`` (start from the identity), ``"fgr"`` or ``"ransac"``.
+        global_step: ``None`` (start from the identity), ``"fgr"``, ``"ransac"``, or any other
+            registration method whose pose ICP then refines (:func:`refined`).
         icp: ``None`` (no ICP), ``"point"`` (point-to-point) or ``"plane"`` (point-to-plane).
         config: :class:`BaselineConfig`.
     """
 
     name: str
-    global_step: str | None
+    global_step: "str | RegistrationMethod | None"
     icp: str | None
     config: BaselineConfig = field(default_factory=BaselineConfig)
     _model_clouds: CloudCache = field(default_factory=lambda: CloudCache(MODEL_CACHE_SIZE),
@@ -198,7 +199,8 @@ class ClassicalMethod(RegistrationMethod):
 
     def _prepare_model(self, model):
         cloud = _to_cloud(model, "model", self.config)
-        return cloud, _fpfh(cloud, self.config) if self.global_step is not None else None
+        needs_fpfh = self.global_step in ("fgr", "ransac")
+        return cloud, _fpfh(cloud, self.config) if needs_fpfh else None
 
     def __call__(self, source, model):
         """Register ``source`` onto ``model`` (the convention of
@@ -222,12 +224,35 @@ class ClassicalMethod(RegistrationMethod):
             H = _ransac(src, mdl, mdl_fpfh, cfg)
         elif self.global_step == "fgr":
             H = _fgr(src, mdl, mdl_fpfh, cfg)
+        elif callable(self.global_step):
+            H = np.asarray(self.global_step(source, model).detach().cpu(), dtype=np.float64)
         elif self.global_step is not None:
             raise ValueError(f"{self.name}: unknown global_step {self.global_step!r}")
         if self.icp is not None:
             max_dist = cfg.icp_max_dist if self.global_step is None else cfg.refine_max_dist
             H = _icp(src, mdl, H, max_dist, self.icp == "plane", cfg)
         return torch.tensor(np.asarray(H), dtype=torch.float32, device=source.device)
+
+
+def refined(method, name, icp="plane", config=None):
+    """``method`` (any :class:`~minireg.methods.RegistrationMethod`, a trained surrogate's
+    :class:`~minireg.inference.Registrar` say) followed by ICP from its pose, as ``"RANSAC + ICP"``
+    refines RANSAC's: a :class:`ClassicalMethod` named ``name`` whose global step is ``method``,
+    with the refinement gate ``config.refine_max_dist``. Not a row of the paper: it tells how much
+    of a learned method's error is precision that a local refinement recovers
+    (``tests/benchmarks/bench_refine.py``).
+
+    Args:
+        icp: ``"plane"`` (point-to-plane, the default, as the "+ ICP" rows) or ``"point"``.
+    Raises:
+        TypeError: ``method`` is not callable. ValueError: another ``icp``.
+    """
+    if not callable(method):
+        raise TypeError(f"refined: 'method' must be a registration method (callable), got "
+                        f"{type(method).__name__}")
+    if icp not in ("plane", "point"):
+        raise ValueError(f"refined: 'icp' must be 'plane' or 'point', got {icp!r}")
+    return ClassicalMethod(name, method, icp, config or BaselineConfig())
 
 
 def classical_methods(config=None, missing_ok=False):

@@ -126,7 +126,7 @@ def cmd_eval(args):
     chosen = dict(args.checkpoint or [])
     try:
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
-                                        args.starts, checkpoints=chosen)
+                                        args.starts, checkpoints=chosen, refine=args.refine)
     except (FileNotFoundError, TypeError, ValueError) as e:
         if not chosen:  # the shipped rows alone raise none of these: a bug, not a bad flag
             raise

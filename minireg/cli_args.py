@@ -364,6 +364,9 @@ def build_parser():
                         "rotation group; the best fit to the model is kept (default 1: the "
                         "paper's single start)")
     e.add_argument("--no-baselines", action="store_true")
+    e.add_argument("--refine", action="store_true",
+                   help="also run each learned row followed by point-to-plane ICP from its pose "
+                        "('<row> + ICP' rows; not in the paper; needs Open3D)")
     e.add_argument("--limit", type=positive_int, default=None,
                    help="use only the first N pairs")
     e.add_argument("--batch-size", type=positive_int, default=1,

@@ -75,7 +75,8 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
     return methods, missing
 
 
-def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None):
+def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None,
+                   refine=False):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
@@ -84,17 +85,26 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
         baselines: add the classical rows (skipped, with a note, when Open3D is missing).
         starts: each learned row's registrations per pair (:mod:`minireg.starts`; 1: the paper's).
         checkpoints: ``{row: path}`` run in place of the shipped ones (see :func:`shipped_methods`).
+        refine: also run each learned row followed by point-to-plane ICP from its pose, as a row
+            ``"<row> + ICP"`` after it (:func:`~minireg.baselines.refined`; not in the paper).
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
     methods, missing = shipped_methods(names, folder=folder, starts=starts,
                                        checkpoints=checkpoints)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
+    if refine or baselines:
+        from . import baselines as classical_rows  # imports Open3D, which prints in Jupyter
+    if refine and classical_rows.open3d_available():
+        learned, methods = methods, {}
+        for row, method in learned.items():  # each "+ ICP" row right after its learned row
+            methods[row] = method
+            methods[f"{row} + ICP"] = classical_rows.refined(method, f"{row} + ICP")
+    elif refine:
+        notes.append("note: the '+ ICP' rows (refine) skipped: Open3D is not available")
     if baselines:
-        from .baselines import classical_methods  # imports Open3D, which prints in Jupyter
-
         try:
-            classical = classical_methods()
+            classical = classical_rows.classical_methods()
         except ImportError as e:
             notes.append(f"note: classical baselines skipped: {e}")
             classical = {}

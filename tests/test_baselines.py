@@ -146,3 +146,31 @@ def test_tune_baselines_small_grid(pair):
     assert [r["settings"] for r in log] == [{"icp_max_dist": 0.0005}, {"icp_max_dist": 0.02}]
     assert log[1]["score"] == 1.0 > log[0]["score"]
     assert best == BaselineConfig(icp_max_dist=0.02)
+
+
+def test_refined_improves_a_rough_learned_pose(pair):
+    """``refined`` runs any method, then ICP from its pose: a 'network' that returns the true pose
+    turned by 4 degrees ends within a degree of it."""
+    source, model, H0 = pair
+    off = se3_exp(torch.tensor([0.0, 0.0, 0.0, 0.0, math.radians(4), 0.0]))
+    calls = []
+
+    def rough(src, mdl):
+        calls.append(src.shape)
+        return off @ H0
+
+    method = baselines.refined(rough, "rough + ICP")
+    assert method.name == "rough + ICP" and method.icp == "plane"
+    assert errors(off @ H0, H0)[0] > 3.9
+    H = method(source, model)
+    assert calls == [source.shape] and H.dtype == torch.float32
+    assert errors(H, H0)[0] < 1.0
+    stacked = method(source[None].repeat(2, 1, 1), model[None].repeat(2, 1, 1))
+    assert stacked.shape == (2, 4, 4) and torch.allclose(stacked[0], H, atol=1e-5)
+
+
+def test_refined_rejects_bad_arguments():
+    with pytest.raises(TypeError, match="'method' must be a registration method"):
+        baselines.refined("Diff-DCP", "x")
+    with pytest.raises(ValueError, match="'icp' must be 'plane' or 'point', got 'both'"):
+        baselines.refined(lambda s, m: torch.eye(4), "x", icp="both")

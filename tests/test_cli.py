@@ -106,6 +106,18 @@ def test_eval_batch_size_times_learned_methods_per_batch(capsys):
     assert "| DCP " in out and "DCP ran 2 pairs per call (throughput)" in out
 
 
+@pytest.mark.skipif(not (CHECKPOINT_DIR / "dcp.pt").exists(), reason="checkpoints not shipped")
+def test_eval_refine_adds_an_icp_row_per_learned_row(capsys):
+    from minireg.baselines import open3d_available
+
+    if not open3d_available():
+        pytest.skip("Open3D not installed")
+    assert main(["eval", "--limit", "2", "--no-baselines", "--quiet", "--methods", "DCP",
+                 "--refine"]) == 0
+    out = capsys.readouterr().out
+    assert "| DCP " in out and "| DCP + ICP " in out and "evaluating 2 methods" in out
+
+
 def test_bop_results_file_takes_one_method(tmp_path, capsys):
     err = _rejected(["eval", "--bop-results", str(tmp_path / "missing" / "r.csv")], capsys)
     assert "argument --bop-results: folder" in err and "does not exist" in err

@@ -55,6 +55,26 @@ def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path,
         experiments.shipped_methods(checkpoints={"ICP": tmp_path / "mine.pt"})
 
 
+def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
+    plain, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False, checkpoints=chosen)
+    assert list(plain) == ["DCP", "Diff-DCP"]
+    from minireg import baselines
+
+    methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
+                                                checkpoints=chosen, refine=True)
+    if not baselines.open3d_available():
+        assert list(methods) == ["DCP", "Diff-DCP"]
+        assert notes == ["note: the '+ ICP' rows (refine) skipped: Open3D is not available"]
+        return
+    assert list(methods) == ["DCP", "DCP + ICP", "Diff-DCP", "Diff-DCP + ICP"] and notes == []
+    assert methods["Diff-DCP + ICP"].global_step is methods["Diff-DCP"]
+    assert methods["Diff-DCP + ICP"].icp == "plane"
+
+
 def test_unknown_ablation_block_is_named():
     if not (inference.CHECKPOINT_DIR / "diff-dcp.pt").exists():
         pytest.skip("checkpoints not shipped")

@@ -1,0 +1,85 @@
+"""How much of a learned row's error is precision: the shipped rows, then ICP from their poses, on val.
+
+A miss at 5 degrees is either *near* (5-20 degrees: the reverse process found the right basin but
+stopped short of its bottom) or *far* (more than 20 degrees: a wrong basin, which only a global
+search or more starts fix). ICP from the row's own pose (:func:`minireg.baselines.refined`,
+point-to-plane, the "+ ICP" rows' gate) pulls a near miss down to what the geometry of the scan
+allows; if it does, the network, not the data, is what limits the precision. On a render's
+**val** split (never test), for each shipped row of the dataset: the row and its "+ ICP"
+version, the four columns, each object's fraction within 5 degrees, and each object's near and
+far misses.
+
+    python tests/benchmarks/bench_refine.py [--dataset tudl|lmo] [--per-object 100]
+        [--rows Diff-DCP Diff-RPMNet] [--out FILE]
+
+Needs the render's val split (``MINIREG_BOP_MODELS``) and Open3D. Results go to
+``results/refine_DATASET_val.json``. The "+ ICP" rows are not rows of the paper's Table 1 and
+``minireg eval`` does not report them.
+"""
+
+import argparse
+import json
+import os
+import platform
+from pathlib import Path
+
+import torch
+
+from minireg.baselines import refined
+from minireg.data.bop_synth import load_bop_synth
+from minireg.data.datasets import first_per_object
+from minireg.evaluate import evaluate
+from minireg.experiments import SHIPPED, shipped_methods
+
+NEAR_DEG = 20.0  # a miss up to this many degrees is "near"
+
+
+def misses(result, row, obj_ids):
+    """``{obj_id: (near, far)}``: each object's misses at 5 degrees, split at :data:`NEAR_DEG`."""
+    out = {}
+    for obj, err in zip(obj_ids, result.values(row, "re_deg").tolist(), strict=True):
+        near, far = out.get(str(obj), (0, 0))
+        out[str(obj)] = (near + int(5.0 <= err <= NEAR_DEG), far + int(err > NEAR_DEG))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", choices=["tudl", "lmo"], default="tudl")
+    ap.add_argument("--per-object", type=int, default=100)
+    ap.add_argument("--rows", nargs="+", choices=list(SHIPPED), default=["Diff-DCP", "Diff-RPMNet"])
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    samples = first_per_object(load_bop_synth(args.dataset, "val", progress=False), args.per_object)
+    obj_ids = [int(s["obj_id"]) for s in samples]
+    out = {"data": f"{args.dataset} render, val split", "pairs": len(samples),
+           "near_deg": NEAR_DEG, "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+                                           f"{torch.get_num_threads()} torch threads", "rows": {}}
+    dest = Path(args.out or Path(__file__).parent / "results" / f"refine_{args.dataset}_val.json")
+    print(f"{out['data']}: {len(samples)} targets ({args.per_object} per object)")
+    print(f"{'row':22s} | 5deg 10deg 1cm 2cm | 5deg per object | misses near/far per object | ms")
+    for row in args.rows:
+        methods, missing = shipped_methods([row], folder=args.dataset)
+        if missing:
+            print(f"{row}: no shipped checkpoint in minireg/checkpoints/{args.dataset}")
+            continue
+        methods[f"{row} + ICP"] = refined(methods[row], f"{row} + ICP")
+        result = evaluate(methods, samples, progress=False)
+        for label in methods:
+            s = result.summary(label)
+            per = {str(o): v["re_5deg"] for o, v in result.per_object(label).items()}
+            miss = misses(result, label, obj_ids)
+            out["rows"][label] = {"re_5deg": s["re_5deg"], "re_10deg": s["re_10deg"],
+                                  "te_1cm": s["te_1cm"], "te_2cm": s["te_2cm"],
+                                  "time_ms": s["time_ms"], "re_5deg_by_object": per,
+                                  "misses_near_far_by_object": miss}
+            print(f"{label:22s} | {s['re_5deg']:.2f} {s['re_10deg']:.2f} {s['te_1cm']:.2f} "
+                  f"{s['te_2cm']:.2f} | {' '.join(f'{o}:{v:.2f}' for o, v in per.items())} | "
+                  f"{' '.join(f'{o}:{n}/{f}' for o, (n, f) in miss.items())} | "
+                  f"{s['time_ms']:.0f}", flush=True)
+        dest.write_text(json.dumps(out, indent=1) + "\n")  # after every row: runs are long
+    print(f"saved {dest}")
+
+
+if __name__ == "__main__":
+    main()
