@@ -4,7 +4,8 @@ Each baseline is a :class:`~minireg.methods.RegistrationMethod`, the learned mod
 ``method(source (N, 3), model (M, 3)) -> H (4, 4)``, float32 tensors, ``H = T_model_from_source``
 (``H . source ~ model``). The rows match the paper's Table 1: ``ICP``, ``ICP (point-to-plane)``,
 ``FGR``, ``FGR + ICP``, ``RANSAC``, ``RANSAC + ICP`` (the "+ ICP" rows refine the global estimate
-with point-to-plane ICP).
+with point-to-plane ICP). :func:`refined` puts the same ICP after any other method, a trained
+surrogate included (``minireg eval --refine``; not in the paper).
 
 Open3D is optional (``pip install "minireg[baselines]"``, i.e. ``open3d-cpu``; on Debian/Ubuntu its
 import also needs ``apt-get install libusb-1.0-0``). Without it this module still imports, calling a

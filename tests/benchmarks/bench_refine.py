@@ -10,11 +10,11 @@ version, the four columns, each object's fraction within 5 degrees, and each obj
 far misses.
 
     python tests/benchmarks/bench_refine.py [--dataset tudl|lmo] [--per-object 100]
-        [--rows Diff-DCP Diff-RPMNet] [--out FILE]
+        [--rows Diff-DCP Diff-RPMNet] [--starts 1] [--out FILE]
 
 Needs the render's val split (``MINIREG_BOP_MODELS``) and Open3D. Results go to
-``results/refine_DATASET_val.json``. The "+ ICP" rows are not rows of the paper's Table 1 and
-``minireg eval`` does not report them.
+``results/refine_DATASET_val.json`` (``..._val_starts12.json`` with ``--starts 12``). The "+ ICP"
+rows are not rows of the paper's Table 1; ``minireg eval --refine`` adds them to its table.
 """
 
 import argparse
@@ -30,6 +30,7 @@ from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
 from minireg.evaluate import evaluate
 from minireg.experiments import SHIPPED, shipped_methods
+from minireg.starts import STARTS
 
 NEAR_DEG = 20.0  # a miss up to this many degrees is "near"
 
@@ -48,18 +49,21 @@ def main():
     ap.add_argument("--dataset", choices=["tudl", "lmo"], default="tudl")
     ap.add_argument("--per-object", type=int, default=100)
     ap.add_argument("--rows", nargs="+", choices=list(SHIPPED), default=["Diff-DCP", "Diff-RPMNet"])
+    ap.add_argument("--starts", type=int, choices=STARTS, default=1,
+                    help="registrations per pair of each learned row (minireg.starts)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     samples = first_per_object(load_bop_synth(args.dataset, "val", progress=False), args.per_object)
     obj_ids = [int(s["obj_id"]) for s in samples]
     out = {"data": f"{args.dataset} render, val split", "pairs": len(samples),
-           "near_deg": NEAR_DEG, "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+           "starts": args.starts, "near_deg": NEAR_DEG, "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                                            f"{torch.get_num_threads()} torch threads", "rows": {}}
-    dest = Path(args.out or Path(__file__).parent / "results" / f"refine_{args.dataset}_val.json")
+    tag = "" if args.starts == 1 else f"_starts{args.starts}"
+    dest = Path(args.out or Path(__file__).parent / "results" / f"refine_{args.dataset}_val{tag}.json")
     print(f"{out['data']}: {len(samples)} targets ({args.per_object} per object)")
     print(f"{'row':22s} | 5deg 10deg 1cm 2cm | 5deg per object | misses near/far per object | ms")
     for row in args.rows:
-        methods, missing = shipped_methods([row], folder=args.dataset)
+        methods, missing = shipped_methods([row], folder=args.dataset, starts=args.starts)
         if missing:
             print(f"{row}: no shipped checkpoint in minireg/checkpoints/{args.dataset}")
             continue
