@@ -24,6 +24,7 @@ import platform
 from pathlib import Path
 
 import torch
+from rows import row_line, row_record
 
 from minireg.baselines import refined
 from minireg.data.bop_synth import load_bop_synth
@@ -70,17 +71,10 @@ def main():
         methods[f"{row} + ICP"] = refined(methods[row], f"{row} + ICP")
         result = evaluate(methods, samples, progress=False)
         for label in methods:
-            s = result.summary(label)
-            per = {str(o): v["re_5deg"] for o, v in result.per_object(label).items()}
             miss = misses(result, label, obj_ids)
-            out["rows"][label] = {"re_5deg": s["re_5deg"], "re_10deg": s["re_10deg"],
-                                  "te_1cm": s["te_1cm"], "te_2cm": s["te_2cm"],
-                                  "time_ms": s["time_ms"], "re_5deg_by_object": per,
-                                  "misses_near_far_by_object": miss}
-            print(f"{label:22s} | {s['re_5deg']:.2f} {s['re_10deg']:.2f} {s['te_1cm']:.2f} "
-                  f"{s['te_2cm']:.2f} | {' '.join(f'{o}:{v:.2f}' for o, v in per.items())} | "
-                  f"{' '.join(f'{o}:{n}/{f}' for o, (n, f) in miss.items())} | "
-                  f"{s['time_ms']:.0f}", flush=True)
+            out["rows"][label] = {**row_record(result, label), "misses_near_far_by_object": miss}
+            near_far = " ".join(f"{o}:{n}/{f}" for o, (n, f) in miss.items())
+            print(row_line(label, out["rows"][label], near_far), flush=True)
         dest.write_text(json.dumps(out, indent=1) + "\n")  # after every row: runs are long
     print(f"saved {dest}")
 

@@ -22,6 +22,7 @@ import platform
 from pathlib import Path
 
 import torch
+from rows import row_line, row_record
 
 from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
@@ -55,15 +56,9 @@ def main():
                 print(f"{row}: no shipped checkpoint in minireg/checkpoints/{args.dataset}")
                 break
             result = evaluate(methods, samples, progress=False)
-            s = result.summary(row)
-            per = {str(o): v["re_5deg"] for o, v in result.per_object(row).items()}
             label = f"{row} x{K}"
-            out["rows"][label] = {"starts": K, "re_5deg": s["re_5deg"], "re_10deg": s["re_10deg"],
-                                  "te_1cm": s["te_1cm"], "te_2cm": s["te_2cm"],
-                                  "time_ms": s["time_ms"], "re_5deg_by_object": per}
-            print(f"{label:22s} | {s['re_5deg']:.2f} {s['re_10deg']:.2f} {s['te_1cm']:.2f} "
-                  f"{s['te_2cm']:.2f} | {' '.join(f'{o}:{v:.2f}' for o, v in per.items())} | "
-                  f"{s['time_ms']:.0f}", flush=True)
+            out["rows"][label] = {"starts": K, **row_record(result, row)}
+            print(row_line(label, out["rows"][label]), flush=True)
             dest.write_text(json.dumps(out, indent=1) + "\n")  # after every row: runs are long
     print(f"saved {dest}")
 
