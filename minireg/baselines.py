@@ -226,7 +226,8 @@ class ClassicalMethod(RegistrationMethod):
         elif self.global_step == "fgr":
             H = _fgr(src, mdl, mdl_fpfh, cfg)
         elif callable(self.global_step):
-            H = np.asarray(self.global_step(source, model).detach().cpu(), dtype=np.float64)
+            pose = torch.as_tensor(self.global_step(source, model))  # a tensor, or array-like
+            H = np.asarray(pose.detach().cpu(), dtype=np.float64)
         elif self.global_step is not None:
             raise ValueError(f"{self.name}: unknown global_step {self.global_step!r}")
         if self.icp is not None:

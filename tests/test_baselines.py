@@ -167,6 +167,8 @@ def test_refined_improves_a_rough_learned_pose(pair):
     assert errors(H, H0)[0] < 1.0
     stacked = method(source[None].repeat(2, 1, 1), model[None].repeat(2, 1, 1))
     assert stacked.shape == (2, 4, 4) and torch.allclose(stacked[0], H, atol=1e-5)
+    from_numpy = baselines.refined(lambda s, m: (off @ H0).numpy(), "numpy + ICP")
+    assert torch.allclose(from_numpy(source, model), H, atol=1e-5)  # array-likes work too
 
 
 def test_refined_rejects_bad_arguments():
