@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 
 from .frames import H0_to_cam_T_m2c
-from .lie import is_rotation, transform_points
+from .lie import is_rotation, so3_log, transform_points
 
 
 def _as_tensor(x, name):
@@ -112,6 +112,29 @@ def rotation_error_deg(R_hat, R):
     cos = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0)
     deg = torch.where(is_rotation(R_hat), torch.rad2deg(torch.arccos(cos)), math.nan)
     return deg.to(dtype)
+
+
+def rotation_error_axis(R_hat, R):
+    """Unit axis of the error rotation ``R_hat R^T``, in the frame the rotations map *to*.
+
+    For ``H0 = T_model_from_source`` that is the model frame: an error that is a turn about the
+    object's own long axis gives that axis whatever the pose. Computed in float64 by
+    :func:`~minireg.lie.so3_log`; the sign of the axis is that of the logarithm (angle in
+    ``[0, 180]`` degrees), so compare axes up to sign (e.g. by ``a a^T``). Where the error is
+    below about 1e-9 radians, or ``R_hat`` is not a rotation, the axis is NaN.
+
+    Args:
+        R_hat: ``(..., 3, 3)`` predicted rotations (or ``(..., 4, 4)`` transforms).
+        R: ``(..., 3, 3)`` ground-truth rotations (or ``(..., 4, 4)``); leading shapes broadcast.
+    Returns:
+        ``(..., 3)`` float64 unit axes.
+    """
+    R_hat, R = _rotation_block(R_hat, "R_hat"), _rotation_block(R, "R")
+    R_hat, R = torch.broadcast_tensors(R_hat.double(), R.to(R_hat.device).double())
+    phi = so3_log(R_hat @ R.transpose(-1, -2))
+    angle = phi.norm(dim=-1, keepdim=True)
+    ok = (angle > 1e-9) & is_rotation(R_hat).unsqueeze(-1)
+    return torch.where(ok, phi / angle.clamp(min=1e-300), math.nan)
 
 
 def translation_error_cm(t_hat, t, squared=False):

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from minireg import frames
-from minireg.lie import random_se3, se3_exp, se3_inverse, so3_exp
+from minireg.lie import random_se3, random_so3, se3_exp, se3_inverse, so3_exp
 from minireg.metrics import (
     METRICS,
     Metric,
@@ -17,6 +17,7 @@ from minireg.metrics import (
     map_per_object,
     paired_bootstrap,
     pose_errors,
+    rotation_error_axis,
     rotation_error_deg,
     summary_metrics,
     translation_error_cm,
@@ -68,6 +69,32 @@ def test_rotation_error_clamps_and_batches():
     assert abs(rotation_error_deg(H, torch.eye(4, dtype=torch.float64)).item() - 30.0) < 1e-9
     with pytest.raises(ValueError, match="R_hat"):
         rotation_error_deg(torch.eye(2), torch.eye(3))
+
+
+def test_rotation_error_axis_is_the_axis_of_the_error_in_the_target_frame():
+    g = torch.Generator().manual_seed(0)
+    R0 = random_so3(64, g, torch.float64)  # any poses
+    axis = torch.nn.functional.normalize(torch.randn(64, 3, generator=g, dtype=torch.float64), dim=-1)
+    angle = torch.rand(64, 1, generator=g, dtype=torch.float64) * 3.0 + 0.01  # (0, pi)
+    R_hat = so3_exp(angle * axis) @ R0  # the error: a turn about 'axis' after the true pose
+    torch.testing.assert_close(rotation_error_axis(R_hat, R0), axis)
+    torch.testing.assert_close(rotation_error_deg(R_hat, R0), torch.rad2deg(angle[:, 0]))
+    H_hat, H0 = torch.eye(4, dtype=torch.float64).repeat(64, 1, 1), torch.eye(4).repeat(64, 1, 1)
+    H_hat[:, :3, :3], H0[:, :3, :3] = R_hat, R0.float()  # (4, 4) poses, mixed dtypes
+    got = rotation_error_axis(H_hat, H0)
+    assert got.dtype == torch.float64 and got.shape == (64, 3)
+    torch.testing.assert_close(got, axis, atol=1e-5, rtol=0)
+    assert rotation_error_axis(R0, R0[0]).shape == (64, 3)  # leading shapes broadcast
+
+
+def test_rotation_error_axis_is_nan_without_an_error_or_a_rotation():
+    eye = torch.eye(3, dtype=torch.float64)
+    assert rotation_error_axis(eye, eye).isnan().all()  # no error: no axis
+    assert rotation_error_axis(2 * eye, eye).isnan().all()  # not a rotation
+    assert rotation_error_axis(torch.diag(torch.tensor([1.0, 1.0, -1.0])), eye).isnan().all()
+    assert not rotation_error_axis(so3_exp(torch.tensor([0.0, 0.0, 1e-6])), eye).isnan().any()
+    with pytest.raises(ValueError, match="R_hat"):
+        rotation_error_axis(torch.eye(2), eye)
 
 
 def test_non_rotation_predictions_have_no_rotation_error():
