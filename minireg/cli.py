@@ -126,7 +126,8 @@ def cmd_eval(args):
     chosen = dict(args.checkpoint or [])
     try:
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
-                                        args.starts, checkpoints=chosen, refine=args.refine)
+                                        args.starts, checkpoints=chosen, refine=args.refine,
+                                        steps=args.steps)
     except (FileNotFoundError, TypeError, ValueError) as e:
         if not chosen:  # the shipped rows alone raise none of these: a bug, not a bad flag
             raise
@@ -140,6 +141,8 @@ def cmd_eval(args):
     title = entry.title(real=args.root is not None)
     name = title if args.split == "test" else f"{title} {args.split}"  # the table's column
     print(f"evaluating {len(methods)} methods on {len(samples)} {title} {args.split} pairs")
+    if args.steps is not None:
+        print(f"Diff- rows: {args.steps} reverse steps each (--steps; the paper: 5)")
     if args.starts > 1:
         print(f"learned rows: {args.starts} starts per pair, the best fit kept (--starts; not in "
               "the paper, see minireg.starts)")

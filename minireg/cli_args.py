@@ -270,6 +270,9 @@ def _check_eval(parser, args):
     if args.starts > 1 and args.update_cards:
         parser.error("argument --update-cards: the cards hold the paper's single-start test "
                      "metrics; run it without --starts")
+    if args.steps is not None and args.update_cards:
+        parser.error("argument --update-cards: the cards hold the test metrics of their own "
+                     "reverse steps; run it without --steps")
     if args.out:
         out = Path(args.out)
         if out.is_dir():
@@ -363,6 +366,9 @@ def build_parser():
                    help="registrations per pair for the learned rows, from the scan turned by a "
                         "rotation group; the best fit to the model is kept (default 1: the "
                         "paper's single start)")
+    e.add_argument("--steps", type=positive_int, default=None,
+                   help="reverse steps of the Diff- rows (default: each card's, the paper's 5); "
+                        "choose it on --split val")
     e.add_argument("--no-baselines", action="store_true")
     e.add_argument("--refine", action="store_true",
                    help="also run each learned row followed by point-to-plane ICP from its pose "

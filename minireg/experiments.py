@@ -41,6 +41,8 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
     checkpoints are skipped and listed in the returned ``missing`` list.
 
     Args:
+        steps: reverse steps of the ``Diff-*`` rows instead of their cards' (an integer >= 1);
+            the plain rows still make one call.
         folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
         starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
@@ -70,13 +72,13 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
         if not isinstance(net, network):
             raise TypeError(f"checkpoints: {ckpt} holds {type(net).__name__} weights, not the "
                              f"{row} row's {network.__name__}")
-        n = steps or (diffusion.inference_steps if row.startswith("Diff-") else 1)
+        n = (steps or diffusion.inference_steps) if row.startswith("Diff-") else 1
         methods[row] = Registrar(net, diffusion, steps=n, starts=starts, **card_points(card))
     return methods, missing
 
 
 def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None,
-                   refine=False):
+                   refine=False, steps=None):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
@@ -87,10 +89,11 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
         checkpoints: ``{row: path}`` run in place of the shipped ones (see :func:`shipped_methods`).
         refine: also run each learned row followed by point-to-plane ICP from its pose, as a row
             ``"<row> + ICP"`` after it (:func:`~minireg.baselines.refined`; not in the paper).
+        steps: reverse steps of the ``Diff-*`` rows (``None``: their cards', the paper's 5).
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
-    methods, missing = shipped_methods(names, folder=folder, starts=starts,
+    methods, missing = shipped_methods(names, steps=steps, folder=folder, starts=starts,
                                        checkpoints=checkpoints)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
     if refine or baselines:

@@ -59,6 +59,13 @@ def test_starts_flag(capsys):
     assert "single-start" in _rejected(["eval", "--starts", "12", "--update-cards"], capsys)
 
 
+def test_steps_flag(capsys):
+    assert build_parser().parse_args(["eval", "--steps", "10"]).steps == 10
+    assert build_parser().parse_args(["eval"]).steps is None
+    assert "integer >= 1" in _rejected(["eval", "--steps", "0"], capsys)
+    assert "without --steps" in _rejected(["eval", "--steps", "10", "--update-cards"], capsys)
+
+
 def test_a_stored_config_names_its_surrogate_under_either_key():
     from minireg.train import TrainConfig, _config_dict, net_name
 

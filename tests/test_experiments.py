@@ -55,6 +55,20 @@ def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path,
         experiments.shipped_methods(checkpoints={"ICP": tmp_path / "mine.pt"})
 
 
+def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
+    default, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
+                                            checkpoints=chosen)
+    assert (default["DCP"].steps, default["Diff-DCP"].steps) == (1, 5)
+    methods, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
+                                            checkpoints=chosen, steps=10)
+    assert (methods["DCP"].steps, methods["Diff-DCP"].steps) == (1, 10)
+    assert methods["Diff-DCP"].schedule.T == 10
+
+
 def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
     monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
