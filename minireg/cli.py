@@ -127,7 +127,8 @@ def cmd_eval(args):
     try:
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
                                         args.starts, checkpoints=chosen, refine=args.refine,
-                                        steps=args.steps)
+                                        steps=args.steps,
+                                        inference_schedule=args.inference_schedule)
     except (FileNotFoundError, TypeError, ValueError) as e:
         if not chosen:  # the shipped rows alone raise none of these: a bug, not a bad flag
             raise
@@ -143,6 +144,9 @@ def cmd_eval(args):
     print(f"evaluating {len(methods)} methods on {len(samples)} {title} {args.split} pairs")
     if args.steps is not None:
         print(f"Diff- rows: {args.steps} reverse steps each (--steps; the paper: 5)")
+    if args.inference_schedule is not None:
+        print(f"Diff- rows: a fresh {args.inference_schedule} inference schedule "
+              "(--inference-schedule), not their cards'")
     if args.starts > 1:
         print(f"learned rows: {args.starts} starts per pair, the best fit kept (--starts; not in "
               "the paper, see minireg.starts)")

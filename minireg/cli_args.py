@@ -270,9 +270,10 @@ def _check_eval(parser, args):
     if args.starts > 1 and args.update_cards:
         parser.error("argument --update-cards: the cards hold the paper's single-start test "
                      "metrics; run it without --starts")
-    if args.steps is not None and args.update_cards:
-        parser.error("argument --update-cards: the cards hold the test metrics of their own "
-                     "reverse steps; run it without --steps")
+    for flag, value in (("--steps", args.steps), ("--inference-schedule", args.inference_schedule)):
+        if value is not None and args.update_cards:
+            parser.error("argument --update-cards: the cards hold the test metrics of their own "
+                         f"inference settings; run it without {flag}")
     if args.out:
         out = Path(args.out)
         if out.is_dir():
@@ -369,6 +370,9 @@ def build_parser():
     e.add_argument("--steps", type=positive_int, default=None,
                    help="reverse steps of the Diff- rows (default: each card's, the paper's 5); "
                         "choose it on --split val")
+    e.add_argument("--inference-schedule", choices=["cosine", "linear"], default=None,
+                   help="kind of the Diff- rows' fresh inference schedule (default: each card's, "
+                        "chosen on val; else the training kind); choose it on --split val")
     e.add_argument("--no-baselines", action="store_true")
     e.add_argument("--refine", action="store_true",
                    help="also run each learned row followed by point-to-plane ICP from its pose "

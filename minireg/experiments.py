@@ -33,7 +33,15 @@ def card_points(card):
     return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
 
 
-def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=None):
+def card_inference_schedule(card):
+    """The kind of inference schedule a card chose on val (its ``inference_schedule``'s
+    ``kind``), or ``None``: the training kind, as the reference code runs it."""
+    entry = card.get("inference_schedule")
+    return entry.get("kind") if isinstance(entry, dict) else None
+
+
+def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=None,
+                    inference_schedule=None):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
     ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
@@ -43,6 +51,8 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
     Args:
         steps: reverse steps of the ``Diff-*`` rows instead of their cards' (an integer >= 1);
             the plain rows still make one call.
+        inference_schedule: the kind of the ``Diff-*`` rows' inference schedule (``"cosine"``,
+            ``"linear"``) instead of their cards' (:func:`card_inference_schedule`).
         folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
         starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
@@ -72,13 +82,16 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
         if not isinstance(net, network):
             raise TypeError(f"checkpoints: {ckpt} holds {type(net).__name__} weights, not the "
                              f"{row} row's {network.__name__}")
-        n = (steps or diffusion.inference_steps) if row.startswith("Diff-") else 1
-        methods[row] = Registrar(net, diffusion, steps=n, starts=starts, **card_points(card))
+        diff = row.startswith("Diff-")
+        n = (steps or diffusion.inference_steps) if diff else 1
+        kind = (inference_schedule or card_inference_schedule(card)) if diff else None
+        methods[row] = Registrar(net, diffusion, steps=n, starts=starts, inference_schedule=kind,
+                                 **card_points(card))
     return methods, missing
 
 
 def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None,
-                   refine=False, steps=None):
+                   refine=False, steps=None, inference_schedule=None):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
@@ -90,11 +103,13 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
         refine: also run each learned row followed by point-to-plane ICP from its pose, as a row
             ``"<row> + ICP"`` after it (:func:`~minireg.baselines.refined`; not in the paper).
         steps: reverse steps of the ``Diff-*`` rows (``None``: their cards', the paper's 5).
+        inference_schedule: the kind of their inference schedule (``None``: their cards').
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
     methods, missing = shipped_methods(names, steps=steps, folder=folder, starts=starts,
-                                       checkpoints=checkpoints)
+                                       checkpoints=checkpoints,
+                                       inference_schedule=inference_schedule)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
     if refine or baselines:
         from . import baselines as classical_rows  # imports Open3D, which prints in Jupyter

@@ -7,7 +7,7 @@ T_model_from_source``, single pairs or stacks), the interface the classical base
 import json
 import numbers
 import pickle
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -37,7 +37,8 @@ class Registrar(RegistrationMethod):
     Args:
         net: a surrogate network (``minireg.nets``).
         diffusion: its :class:`~minireg.diffusion.DiffusionConfig`; the inference schedule is a
-            fresh ``steps``-step schedule of the same kind, as in the paper.
+            fresh ``steps``-step schedule of the same kind (as the reference code builds it; the
+            paper does not say), unless ``inference_schedule`` names another.
         steps: reverse steps, an integer >= 1 (1 = a single network call from the identity).
         deterministic: Eq. 12's mean (True) or Eq. 9's sample.
         n_source, n_model: if given (integers >= 1), the first ``n`` points of each cloud are used
@@ -55,13 +56,16 @@ class Registrar(RegistrationMethod):
             the pose whose moved scan fits the model best (:func:`~minireg.starts.fit_error`) is
             kept. Not in the paper; see :mod:`minireg.starts`.
         fit_truncation: the cap (metres) of that fit error.
+        inference_schedule: ``None`` (the training kind, ``diffusion.schedule``) or the kind of
+            the fresh ``steps``-step schedule, ``"cosine"`` or ``"linear"``: an inference setting
+            of the reverse process, chosen on val (a card's ``inference_schedule``).
     """
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
 
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
                  n_model=None, surrogate_kwargs=None, model_cache_size=8, starts=1,
-                 fit_truncation=0.02):
+                 fit_truncation=0.02, inference_schedule=None):
         _check_count(steps, "steps")
         self.start_rotations = start_rotations(starts)  # checks 'starts'
         fit_error(torch.zeros(1, 1, 3), torch.zeros(1, 1, 3), fit_truncation)  # checks the cap
@@ -79,7 +83,10 @@ class Registrar(RegistrationMethod):
         self.steps = steps
         self.deterministic = deterministic
         self.generator = torch.Generator().manual_seed(seed)
-        self.schedule = self.diffusion.inference_schedule(steps)
+        self.inference_schedule = inference_schedule
+        kind = self.diffusion if inference_schedule is None else \
+            replace(self.diffusion, schedule=inference_schedule)
+        self.schedule = kind.inference_schedule(steps)  # unknown kinds raise ValueError
         self.model_cache_size = model_cache_size
         self._model_caches = CloudCache(model_cache_size)
 

@@ -66,6 +66,15 @@ def test_steps_flag(capsys):
     assert "without --steps" in _rejected(["eval", "--steps", "10", "--update-cards"], capsys)
 
 
+def test_inference_schedule_flag(capsys):
+    assert build_parser().parse_args(["eval", "--inference-schedule", "linear"]).inference_schedule \
+        == "linear"
+    assert build_parser().parse_args(["eval"]).inference_schedule is None
+    assert "invalid choice" in _rejected(["eval", "--inference-schedule", "sigmoid"], capsys)
+    assert "without --inference-schedule" in _rejected(
+        ["eval", "--inference-schedule", "cosine", "--update-cards"], capsys)
+
+
 def test_a_stored_config_names_its_surrogate_under_either_key():
     from minireg.train import TrainConfig, _config_dict, net_name
 

@@ -69,6 +69,24 @@ def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch
     assert methods["Diff-DCP"].schedule.T == 10
 
 
+def test_a_card_chooses_the_diff_rows_inference_schedule_and_the_caller_may_override_it(
+        tmp_path, monkeypatch):
+    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    card = {"name": "m", "inference_schedule": {"kind": "linear", "note": "chosen on val"}}
+    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), card)
+    chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
+    methods, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
+                                            checkpoints=chosen)
+    assert methods["Diff-DCP"].inference_schedule == "linear"
+    assert methods["Diff-DCP"].schedule.name == "linear5"
+    assert methods["DCP"].inference_schedule is None  # one call: no schedule to choose
+    over, _ = experiments.table1_methods(["Diff-DCP"], baselines=False, checkpoints=chosen,
+                                         inference_schedule="cosine")
+    assert over["Diff-DCP"].schedule.name == "cosine5"
+    assert experiments.card_inference_schedule({"name": "no choice"}) is None
+
+
 def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
     monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)

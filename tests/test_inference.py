@@ -93,6 +93,20 @@ def test_registrar_rejects_steps_below_one(steps):
         Registrar(tiny_net(), steps=steps)
 
 
+def test_registrar_runs_the_inference_schedule_it_is_given():
+    trained_cosine = DiffusionConfig(schedule="cosine")
+    default = Registrar(tiny_net(), trained_cosine, steps=5)
+    assert default.inference_schedule is None and default.schedule.name == "cosine5"
+    linear = Registrar(tiny_net(), trained_cosine, steps=5, inference_schedule="linear")
+    expected = DiffusionConfig(schedule="linear").inference_schedule(5)
+    torch.testing.assert_close(linear.schedule.betas, expected.betas, rtol=0, atol=0)
+    assert linear.diffusion == trained_cosine  # the network's own config is left as it was
+    source, model = pair()
+    assert not torch.equal(default(source, model), linear(source, model))
+    with pytest.raises(ValueError, match="unknown schedule 'sigmoid'"):
+        Registrar(tiny_net(), inference_schedule="sigmoid")
+
+
 def test_registrar_rejects_bad_point_counts():
     with pytest.raises(ValueError, match="'n_source' must be an integer >= 1, got -5"):
         Registrar(tiny_net(), n_source=-5)  # would silently drop the last 5 points
