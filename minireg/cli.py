@@ -105,7 +105,8 @@ def cmd_export(args):
 
     path = export_path(args.dest)
     try:
-        card = export_run_state(args.run_state, path, net_options=args.net_options)
+        card = export_run_state(args.run_state, path, net_options=args.net_options,
+                                inference_schedule=args.inference_schedule)
     except ValueError as e:
         raise SystemExit(f"minireg export: error: {e}") from None
     src = card["exported_from"]
@@ -113,6 +114,8 @@ def cmd_export(args):
           f"{src['epoch']} complete epochs + {src['batch']} batches)")
     if args.net_options:
         print(f"with net options {json.dumps(args.net_options)} (net_config; card: net_options)")
+    if args.inference_schedule:
+        print(f"with a {args.inference_schedule} inference schedule (card: inference_schedule)")
     return 0
 
 

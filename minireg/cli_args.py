@@ -399,6 +399,10 @@ def build_parser():
     x.add_argument("--net-options", type=json_object, default=None, metavar="JSON",
                    help="weightless network options to set in the checkpoint, chosen on val "
                         "after training, e.g. '{\"num_iter_reverse\": 5}' for RPMNet")
+    x.add_argument("--inference-schedule", choices=["cosine", "linear"], default=None,
+                   help="record in the card the kind of inference schedule chosen on val "
+                        "(minireg eval --split val --inference-schedule); default: the training "
+                        "kind")
     x.set_defaults(check=functools.partial(_check_export_command, x))
 
     s = sub.add_parser("synth", help="generate the minireg-synth benchmark into the data directory")

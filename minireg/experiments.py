@@ -287,7 +287,7 @@ def export_checkpoint(path, net, config, log, data, points, command, extra=None)
     return card
 
 
-def export_run_state(run_state, path, provenance=None, net_options=None):
+def export_run_state(run_state, path, provenance=None, net_options=None, inference_schedule=None):
     """Save a training run state (``last.pt``, or an ``epochNNN.pt`` kept by ``--keep-epochs``) as
     a shipped-style checkpoint at ``path`` (``.pt``) with its card; returns the card.
 
@@ -297,13 +297,18 @@ def export_run_state(run_state, path, provenance=None, net_options=None):
     ``minireg train`` records in the log; pass them for a run trained without it.
     ``net_options``: weightless options set in the exported network
     (:meth:`~minireg.nets.base.Surrogate.with_options`, e.g. ``{"num_iter_reverse": 5}`` chosen
-    on val); the card lists them as ``net_options``.
+    on val); the card lists them as ``net_options``. ``inference_schedule``: the kind of the
+    Diff- row's fresh inference schedule chosen on val (``"cosine"``, ``"linear"``), recorded as
+    the card's ``inference_schedule`` (:func:`card_inference_schedule`).
 
     Raises:
         ValueError: naming the file, if it is not a run state, if neither the run's log nor
-            ``provenance`` says what it was trained on, or if an option is not weightless.
+            ``provenance`` says what it was trained on, if an option is not weightless, or if
+            ``inference_schedule`` is not a schedule kind.
     """
-    net, _, card = load_checkpoint(run_state)
+    net, diffusion, card = load_checkpoint(run_state)
+    if inference_schedule is not None:
+        Registrar(net, diffusion, inference_schedule=inference_schedule)  # checks the kind
     if net_options:
         net = net.with_options(**net_options)
     if "run_state" not in card:
@@ -321,6 +326,10 @@ def export_run_state(run_state, path, provenance=None, net_options=None):
                                "batch": state["batch"]}}
     if net_options:
         extra["net_options"] = dict(net_options)
+    if inference_schedule is not None:
+        extra["inference_schedule"] = {"kind": inference_schedule,
+                                       "note": "set at export (minireg export "
+                                               "--inference-schedule), chosen on val"}
     if state["batch"]:  # a mid-epoch save: its batches are not in the log's epochs yet
         done = sum(e["pairs"] for e in log["epochs"])
         extra["pairs_seen"] = done + state["batch"] * config.batch_size * log.get("world_size", 1)

@@ -7,7 +7,7 @@ import torch
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.cli import build_parser, main
 from minireg.evaluate import EvalResult
-from minireg.experiments import SHIPPED, card_points
+from minireg.experiments import SHIPPED, card_points, shipped_methods
 from minireg.inference import CHECKPOINT_DIR
 
 
@@ -328,6 +328,16 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
     err = _rejected(["export", str(run / "epoch001.pt"), str(scaled), "--net-options",
                      '{"emb_dims": 16}'], capsys)
     assert "DCP.with_options: ['emb_dims'] not among its weightless options" in err
+    paced = tmp_path / "paced.pt"  # an inference schedule chosen after training
+    assert main(["export", str(run / "epoch001.pt"), str(paced), "--inference-schedule",
+                 "linear"]) == 0
+    assert "with a linear inference schedule" in capsys.readouterr().out
+    card3 = load_checkpoint(paced)[2]
+    assert card3["inference_schedule"]["kind"] == "linear"
+    methods, _ = shipped_methods(["Diff-DCP"], checkpoints={"Diff-DCP": paced})
+    assert methods["Diff-DCP"].schedule.name == "linear5"
+    assert "invalid choice" in _rejected(["export", str(run / "epoch001.pt"), str(paced),
+                                          "--inference-schedule", "sigmoid"], capsys)
 
 
 def test_export_names_a_missing_file_or_a_file_that_is_no_run_state(tmp_path, capsys):

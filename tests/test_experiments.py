@@ -228,6 +228,10 @@ def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
     assert (card["epochs_completed"], card["pairs_seen"]) == (0, 4)  # 2 batches of 2
     assert {k: card[k] for k in given} == given and card["name"] == "a"
     assert inference.load_checkpoint(tmp_path / "a.pt")[2] == card
+    with pytest.raises(ValueError, match="unknown schedule 'sigmoid'"):
+        experiments.export_run_state(state, tmp_path / "s.pt", provenance=given,
+                                     inference_schedule="sigmoid")
+    assert not (tmp_path / "s.pt").exists()
     with pytest.raises(ValueError, match=r"dcp\.pt is a checkpoint, not a training run state"):
         experiments.export_run_state(inference.CHECKPOINT_DIR / "dcp.pt", tmp_path / "b.pt")
     # a run given its provenance keeps it in every state
