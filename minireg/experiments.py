@@ -216,8 +216,8 @@ def ablation_methods(model="dcp", block="top", seed=0):
         return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw)
                 for n in range(1, steps + 1)}
     if block == "schedule":
-        return {f"{s.capitalize()} schedule": Registrar(diff_net, replace(diffusion, schedule=s),
-                                                        steps, **kw)
+        return {f"{s.capitalize()} schedule": Registrar(diff_net, diffusion, steps,
+                                                        inference_schedule=s, **kw)
                 for s in ("linear", "cosine")}
     if block == "inner":
         return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
@@ -307,8 +307,8 @@ def export_run_state(run_state, path, provenance=None, net_options=None, inferen
             ``inference_schedule`` is not a schedule kind.
     """
     net, diffusion, card = load_checkpoint(run_state)
-    if inference_schedule is not None:
-        Registrar(net, diffusion, inference_schedule=inference_schedule)  # checks the kind
+    if inference_schedule is not None:  # an unknown kind raises here, before anything is written
+        replace(diffusion, schedule=inference_schedule).inference_schedule()
     if net_options:
         net = net.with_options(**net_options)
     if "run_state" not in card:
