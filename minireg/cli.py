@@ -7,6 +7,7 @@ any data is built or any network trained: a bad value ends in one ``usage ... er
 """
 
 import json
+import os
 import shlex
 import sys
 import time
@@ -81,7 +82,7 @@ def cmd_train(args):
     print(f"training {args.surrogate} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
     provenance = _provenance(args, samples, split)
     net, log = train(config, dataset, out_dir=args.out, resume=args.resume, provenance=provenance)
-    if args.export:
+    if args.export and int(os.environ.get("RANK", "0")) == 0:  # under torchrun: rank 0 writes
         from .experiments import export_checkpoint
 
         path = export_path(args.export)

@@ -164,10 +164,18 @@ def load_init_weights(net, surrogate, path, device="cpu"):
     net.load_state_dict(state["state_dict"])
 
 
+def _init_dist():
+    """Under ``torchrun`` (``WORLD_SIZE`` > 1) start the process group unless the caller did.
+    Returns whether this call started it (and so must destroy it)."""
+    if dist.is_available() and int(os.environ.get("WORLD_SIZE", "1")) > 1 \
+            and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        return True
+    return False
+
+
 def _dist_info():
-    if dist.is_available() and int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_available() and dist.is_initialized():
         return dist.get_rank(), dist.get_world_size()
     return 0, 1
 
@@ -189,7 +197,20 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     :func:`~minireg.experiments.checkpoint_card`), kept in the log and so in every run state, so
     that any of them can be exported with its full card later
     (:func:`~minireg.experiments.export_run_state`).
+
+    Under ``torchrun`` each process runs this with its shard of ``dataset`` (DDP). A process group
+    that this call started, it also destroys before returning: left to the interpreter's exit,
+    gloo's threads can abort the process (``terminate called without an active exception``).
     """
+    owns_group = _init_dist()
+    try:
+        return _train(config, dataset, out_dir, resume, device, progress, provenance)
+    finally:
+        if owns_group:
+            dist.destroy_process_group()
+
+
+def _train(config, dataset, out_dir, resume, device, progress, provenance):
     rank, world = _dist_info()
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     if device.type == "cuda" and world > 1:
@@ -280,6 +301,7 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
         log["rank_checksums"] = sums
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
             _save_state(out_dir, net, opt, len(log["epochs"]), 0, log)
+        dist.barrier()  # no rank leaves (and tears down) while rank 0 still writes
     return net, log
 
 

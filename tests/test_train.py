@@ -231,6 +231,9 @@ WORKER = textwrap.dedent("""
     torch.set_num_threads(1)
     cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs={net_kwargs!r})
     train(cfg, torch.load({samples!r}), out_dir={out!r}, progress=False, device="cpu")
+    # train() started the group, so it destroys it: gloo's threads left to the interpreter's
+    # exit can abort the process ("terminate called without an active exception").
+    assert not torch.distributed.is_initialized()
 """)
 
 
