@@ -320,7 +320,8 @@ def build_parser():
     t.add_argument("--net-kwargs", type=json_object, default=None,
                    help="JSON object of network constructor arguments")
     t.add_argument("--max-minutes", type=positive_float, default=None,
-                   help="wall-time budget (default: no limit)")
+                   help="wall-time budget (default: no limit); under torchrun the processes stop "
+                        "together, when the first of them reaches it")
     t.add_argument("--limit", type=positive_int, default=None, help="use only the first N pairs")
     t.add_argument("--n-source", type=positive_int, default=None,
                    help="source points per training pair (a fresh random subset each epoch)")

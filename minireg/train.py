@@ -180,6 +180,23 @@ def _dist_info():
     return 0, 1
 
 
+def _time_is_up(config, t_start, world, device):
+    """Whether ``config.max_minutes`` of wall time have passed since ``t_start``.
+
+    Under DDP the ranks agree (any rank past the limit stops them all, after the same batch): a
+    rank that stopped by its own clock would leave the others waiting for it in the next
+    gradient all-reduce, for ever.
+    """
+    if not config.max_minutes:
+        return False
+    up = time.perf_counter() - t_start > 60 * config.max_minutes
+    if world > 1:
+        flag = torch.tensor([float(up)], device=device)
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        up = bool(flag.item())
+    return up
+
+
 def _checksum(net):
     return float(sum(p.detach().double().sum().item() for p in net.parameters()))
 
@@ -274,7 +291,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             count += len(X_t)
             bar.set_postfix(loss=f"{loss.item():.4f}",
                             pairs_per_s=f"{count / (time.perf_counter() - t0):.1f}")
-            if config.max_minutes and time.perf_counter() - t_start > 60 * config.max_minutes:
+            if _time_is_up(config, t_start, world, device):
                 stop = True
                 break
             if (config.checkpoint_minutes and rank == 0 and out_dir

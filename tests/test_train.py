@@ -229,19 +229,36 @@ WORKER = textwrap.dedent("""
     import torch
     from minireg.train import TrainConfig, train
     torch.set_num_threads(1)
-    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs={net_kwargs!r})
+    {prelude}
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size={batch_size}, net_kwargs={net_kwargs!r},
+                      max_minutes={max_minutes!r})
     train(cfg, torch.load({samples!r}), out_dir={out!r}, progress=False, device="cpu")
     # train() started the group, so it destroys it: gloo's threads left to the interpreter's
     # exit can abort the process ("terminate called without an active exception").
     assert not torch.distributed.is_initialized()
 """)
 
+#: Rank 0's clock runs an hour ahead once it has been read a few times (a slow rank, or one
+#: that started later, in a real run): only rank 0 finds ``max_minutes`` passed by itself.
+RANK0_CLOCK_AHEAD = textwrap.dedent("""
+    import os, time, types
+    import minireg.train
+    if os.environ["RANK"] == "0":
+        reads = [0]
+        def perf_counter():
+            reads[0] += 1
+            return time.perf_counter() + (3600.0 if reads[0] > 6 else 0.0)
+        minireg.train.time = types.SimpleNamespace(perf_counter=perf_counter)
+""")
 
-def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
+
+def _run_ddp(tmp_path, batch_size=4, max_minutes=None, prelude=""):
+    """Train the tiny DCP on 16 pairs in two ``torchrun`` CPU processes; return rank 0's log."""
     script = tmp_path / "worker.py"
     torch.save(_samples(16), tmp_path / "samples.pt")  # the workers read the pairs, not this file
     script.write_text(WORKER.format(net_kwargs=TINY_DCP, samples=str(tmp_path / "samples.pt"),
-                                    out=str(tmp_path / "run")))
+                                    out=str(tmp_path / "run"), batch_size=batch_size,
+                                    max_minutes=max_minutes, prelude=prelude))
     with socket.socket() as probe:  # a free port: a fixed one may still be held by another run
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -253,10 +270,26 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
     assert res.returncode == 0, res.stderr[:3000] + "\n...\n" + res.stderr[-1500:]
     log = json.loads((tmp_path / "run" / "log.json").read_text())
     assert log["world_size"] == 2
+    return log
+
+
+def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path):
+    log = _run_ddp(tmp_path)
     a, b = log["rank_checksums"]
     assert a == b
     # Each rank saw half of the 16 pairs per epoch (DistributedSampler).
     assert log["epochs"][0]["pairs"] == 8
+
+
+def test_ddp_ranks_stop_together_when_one_rank_runs_out_of_time(tmp_path):
+    """``max_minutes`` under DDP: a rank that stopped alone would leave the other waiting in the
+    gradient all-reduce (a hang), so the ranks agree on the batch to stop after."""
+    log = _run_ddp(tmp_path, batch_size=2, max_minutes=30.0, prelude=RANK0_CLOCK_AHEAD)
+    first = log["epochs"][0]
+    assert len(log["epochs"]) == 1 and not first["complete"]  # stopped inside epoch 1 of 2
+    assert 0 < first["pairs"] < 8  # of its 8 pairs (4 batches of 2)
+    a, b = log["rank_checksums"]
+    assert a == b  # both ranks took the same optimiser steps
 
 
 def test_the_correspondence_loss_adds_to_eq13():
