@@ -49,7 +49,7 @@ def bop_results_paths(dest, methods, dataset, split="test"):
     if dest.suffix != ".csv":
         return {m: dest / bop_filename(m, dataset, split) for m in methods}
     if len(methods) > 1:
-        raise ValueError(f"{dest}: {len(methods)} methods ran; give a folder (one BOP-named file "
+        raise ValueError(f"{dest}: {len(methods)} methods; give a folder (one BOP-named file "
                          "per method) or select one method")
     return {m: dest for m in methods}
 

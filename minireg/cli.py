@@ -143,6 +143,7 @@ def cmd_eval(args):
         print(f"{row}: {path} (--checkpoint), not the shipped checkpoint")
     if not methods:
         raise SystemExit("nothing to evaluate: no checkpoints and no baselines")
+    bop_paths = _bop_results_paths(args.bop_results, methods, args.dataset)  # before the minutes
     title = entry.title(real=args.root is not None)
     name = title if args.split == "test" else f"{title} {args.split}"  # the table's column
     print(f"evaluating {len(methods)} methods on {len(samples)} {title} {args.split} pairs")
@@ -171,22 +172,27 @@ def cmd_eval(args):
     if args.out:
         result.to_json(args.out)
         print(f"saved per-instance results to {args.out}")
-    if args.bop_results:
-        _write_bop_results(args.bop_results, result, samples, args.dataset)
+    if bop_paths:
+        from .bop_results import write_method_results
+
+        for method, path in write_method_results(bop_paths, result, samples).items():
+            print(f"saved BOP results of {method} to {path}")
     print(f"total {time.perf_counter() - t0:.0f} s")
     return 0
 
 
-def _write_bop_results(dest, result, samples, dataset):
-    """``eval --bop-results DEST``: one BOP results CSV per method (:mod:`minireg.bop_results`)."""
-    from .bop_results import bop_results_paths, write_method_results
+def _bop_results_paths(dest, methods, dataset):
+    """``eval --bop-results DEST``: where each method's BOP results CSV goes
+    (:func:`~minireg.bop_results.bop_results_paths`), or ``None`` without the flag. Checked before
+    the evaluation runs: a ``.csv`` for several methods is refused at once, not after it."""
+    from .bop_results import bop_results_paths
 
+    if not dest:
+        return None
     try:
-        paths = bop_results_paths(dest, result.methods, dataset)
+        return bop_results_paths(dest, list(methods), dataset)
     except ValueError as e:
         raise SystemExit(f"--bop-results {e} with --methods") from None
-    for method, path in write_method_results(paths, result, samples).items():
-        print(f"saved BOP results of {method} to {path}")
 
 
 def cmd_synth(args):

@@ -101,7 +101,7 @@ def test_one_file_per_method_in_a_folder_or_one_csv_for_one_method(tmp_path):
 
 
 def test_one_csv_for_several_methods_is_refused_before_writing(tmp_path):
-    with pytest.raises(ValueError, match=r"r\.csv: 2 methods ran; give a folder"):
+    with pytest.raises(ValueError, match=r"r\.csv: 2 methods; give a folder"):
         bop_results_paths(tmp_path / "r.csv", ["DCP", "ICP"], "tudl")
     samples = _samples(2)
     result = evaluate({"GT": _ground_truth(samples)}, samples, progress=False, warmup=0)

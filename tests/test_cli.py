@@ -137,9 +137,10 @@ def test_eval_refine_adds_an_icp_row_per_learned_row(capsys):
 def test_bop_results_file_takes_one_method(tmp_path, capsys):
     err = _rejected(["eval", "--bop-results", str(tmp_path / "missing" / "r.csv")], capsys)
     assert "argument --bop-results: folder" in err and "does not exist" in err
-    with pytest.raises(SystemExit, match="2 methods ran; give a folder"):
+    with pytest.raises(SystemExit, match="2 methods; give a folder"):
         main(["eval", "--limit", "1", "--no-baselines", "--quiet", "--methods", "DCP",
               "Diff-DCP", "--bop-results", str(tmp_path / "r.csv")])
+    assert "evaluating" not in capsys.readouterr().out  # refused before any pair was registered
 
 
 # ---- bad flags: one line naming the flag, exit code 2, before any data or training --------------
