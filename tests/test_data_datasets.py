@@ -2,7 +2,13 @@
 
 import pytest
 
-from minireg.data.datasets import DATASETS, first_per_object, get_dataset, repeat_objects
+from minireg.data.datasets import (
+    DATASETS,
+    first_per_object,
+    get_dataset,
+    repeat_objects,
+    spread_per_object,
+)
 
 
 def _samples(ids):
@@ -17,10 +23,22 @@ def test_first_per_object_keeps_every_object_in_order():
     assert first_per_object(samples, 100) == samples
 
 
+def test_spread_per_object_covers_each_objects_whole_list_in_order():
+    samples = _samples([1] * 10 + [2, 2, 3] + [1] * 10)  # object 1: 20 samples, in two runs
+    kept = spread_per_object(samples, 4)
+    # object 1's 20 positions 0-9 and 13-22: every fifth from its 3rd (2, 7, 12, 17 of 20)
+    assert [s["i"] for s in kept] == [2, 7, 10, 11, 12, 15, 20]
+    assert spread_per_object(samples, None) == samples
+    assert spread_per_object(samples, 100) == samples
+    one = spread_per_object(_samples([5] * 7), 1)
+    assert [s["i"] for s in one] == [3]  # the middle one
+
+
+@pytest.mark.parametrize("subset", [first_per_object, spread_per_object])
 @pytest.mark.parametrize("n", [0, -1, 2.5, True, "3"])
-def test_first_per_object_rejects_a_bad_count(n):
+def test_a_per_object_subset_rejects_a_bad_count(subset, n):
     with pytest.raises(ValueError, match="samples per object"):
-        first_per_object(_samples([1, 2]), n)
+        subset(_samples([1, 2]), n)
 
 
 def test_repeat_objects_lists_an_objects_pairs_k_times_in_order():

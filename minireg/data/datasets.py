@@ -81,11 +81,18 @@ def get_dataset(name):
     return DATASETS[name]
 
 
+def _check_per_object(n):
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ValueError(f"n (samples per object) must be a positive int or None, got {n!r}")
+
+
 def first_per_object(samples, n):
     """A stratified subset: the first ``n`` samples of each object, in their original order.
 
     A BOP test split lists its targets scene by scene, and a TUD-L scene shows one object, so its
     first N pairs are often all one object; this keeps every object. ``n=None`` keeps everything.
+    On a render (poses drawn independently per image) the first ``n`` are a random draw; on
+    real data, whose scenes are video sequences, see :func:`spread_per_object`.
 
     Args:
         samples: a sequence of pair dicts, each with an ``"obj_id"``.
@@ -93,10 +100,9 @@ def first_per_object(samples, n):
     Returns:
         the kept samples (a list), in the order they had in ``samples``.
     """
+    _check_per_object(n)
     if n is None:
         return list(samples)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n (samples per object) must be a positive int or None, got {n!r}")
     kept, seen = [], {}
     for sample in samples:
         obj = int(sample["obj_id"])
@@ -104,6 +110,33 @@ def first_per_object(samples, n):
             kept.append(sample)
             seen[obj] = seen.get(obj, 0) + 1
     return kept
+
+
+def spread_per_object(samples, n):
+    """A stratified subset spread over each object's samples: ``n`` of them, evenly spaced.
+
+    The ``j``-th of ``L`` samples of an object is kept at positions ``floor((j + 1/2) L / n)``,
+    so the subset covers the whole list. Real BOP test scenes are recorded sequences (TUD-L's
+    one per object), where the first ``n`` targets are neighbouring frames of one stretch of
+    motion; evenly spaced ones sample the whole sequence. ``n=None`` keeps everything.
+
+    Args:
+        samples: a sequence of pair dicts, each with an ``"obj_id"``.
+        n: samples kept per object (a positive int) or ``None``.
+    Returns:
+        the kept samples (a list), in the order they had in ``samples``.
+    """
+    _check_per_object(n)
+    if n is None:
+        return list(samples)
+    positions = {}
+    for i, sample in enumerate(samples):
+        positions.setdefault(int(sample["obj_id"]), []).append(i)
+    kept = set()
+    for rows in positions.values():
+        L = len(rows)
+        kept.update(rows if L <= n else (rows[(2 * j + 1) * L // (2 * n)] for j in range(n)))
+    return [samples[i] for i in sorted(kept)]
 
 
 def repeat_objects(samples, repeats):
