@@ -115,8 +115,8 @@ def first_per_object(samples, n):
 def spread_per_object(samples, n):
     """A stratified subset spread over each object's samples: ``n`` of them, evenly spaced.
 
-    The ``j``-th of ``L`` samples of an object is kept at positions ``floor((j + 1/2) L / n)``,
-    so the subset covers the whole list. Real BOP test scenes are recorded sequences (TUD-L's
+    Of an object's ``L`` samples, those at positions ``floor((j + 1/2) L / n)``, ``j = 0..n-1``,
+    are kept, so the subset covers the whole list. Real BOP test scenes are recorded sequences (TUD-L's
     one per object), where the first ``n`` targets are neighbouring frames of one stretch of
     motion; evenly spaced ones sample the whole sequence. ``n=None`` keeps everything.
 
