@@ -107,6 +107,25 @@ def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
     assert methods["Diff-DCP + ICP"].icp == "plane"
 
 
+@pytest.mark.parametrize("dataset", ["synth", "tudl", "lmo"])
+def test_each_dataset_runs_the_checkpoints_of_its_own_folder(dataset):
+    """``minireg eval --dataset D`` passes D's folder to the rows (cli.cmd_eval); each row then holds
+    that folder's network, with its card's config, points and inference schedule."""
+    from minireg.data.datasets import get_dataset
+
+    folder = get_dataset(dataset).checkpoints
+    methods, missing = experiments.shipped_methods(folder=folder)
+    expected = {"synth": 4, "tudl": 4, "lmo": 2}[dataset]  # LM-O ships DCP and Diff-DCP
+    assert len(methods) == expected, (folder, sorted(methods), missing)
+    for row, method in methods.items():
+        card = json.loads((inference.CHECKPOINT_DIR / folder / f"{experiments.SHIPPED[row]}.json")
+                          .read_text())
+        assert method.net.config() == card["net_config"], row
+        assert (method.n_source, method.n_model) == tuple(experiments.card_points(card).values())
+        if row.startswith("Diff-"):
+            assert method.inference_schedule == experiments.card_inference_schedule(card), row
+
+
 def test_unknown_ablation_block_is_named():
     if not (inference.CHECKPOINT_DIR / "diff-dcp.pt").exists():
         pytest.skip("checkpoints not shipped")
