@@ -81,9 +81,18 @@ def get_dataset(name):
     return DATASETS[name]
 
 
-def _check_per_object(n):
+def _per_object(samples, n, positions):
+    """Of each object's ``L`` samples (in their order), those at ``positions(L)`` if ``L > n``,
+    else all; the kept samples in their original order. ``n=None`` keeps everything."""
     if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
         raise ValueError(f"n (samples per object) must be a positive int or None, got {n!r}")
+    if n is None:
+        return list(samples)
+    rows = {}
+    for i, sample in enumerate(samples):
+        rows.setdefault(int(sample["obj_id"]), []).append(i)
+    kept = [i for r in rows.values() for i in (r if len(r) <= n else [r[p] for p in positions(len(r))])]
+    return [samples[i] for i in sorted(kept)]
 
 
 def first_per_object(samples, n):
@@ -100,43 +109,18 @@ def first_per_object(samples, n):
     Returns:
         the kept samples (a list), in the order they had in ``samples``.
     """
-    _check_per_object(n)
-    if n is None:
-        return list(samples)
-    kept, seen = [], {}
-    for sample in samples:
-        obj = int(sample["obj_id"])
-        if seen.get(obj, 0) < n:
-            kept.append(sample)
-            seen[obj] = seen.get(obj, 0) + 1
-    return kept
+    return _per_object(samples, n, lambda L: range(n))
 
 
 def spread_per_object(samples, n):
-    """A stratified subset spread over each object's samples: ``n`` of them, evenly spaced.
+    """As :func:`first_per_object`, but the ``n`` samples of each object are evenly spaced.
 
     Of an object's ``L`` samples, those at positions ``floor((j + 1/2) L / n)``, ``j = 0..n-1``,
-    are kept, so the subset covers the whole list. Real BOP test scenes are recorded sequences (TUD-L's
-    one per object), where the first ``n`` targets are neighbouring frames of one stretch of
-    motion; evenly spaced ones sample the whole sequence. ``n=None`` keeps everything.
-
-    Args:
-        samples: a sequence of pair dicts, each with an ``"obj_id"``.
-        n: samples kept per object (a positive int) or ``None``.
-    Returns:
-        the kept samples (a list), in the order they had in ``samples``.
+    are kept, so the subset covers the whole list. Real BOP test scenes are recorded sequences
+    (TUD-L's one per object), where the first ``n`` targets are neighbouring frames of one
+    stretch of motion; evenly spaced ones sample the whole sequence.
     """
-    _check_per_object(n)
-    if n is None:
-        return list(samples)
-    positions = {}
-    for i, sample in enumerate(samples):
-        positions.setdefault(int(sample["obj_id"]), []).append(i)
-    kept = set()
-    for rows in positions.values():
-        L = len(rows)
-        kept.update(rows if L <= n else (rows[(2 * j + 1) * L // (2 * n)] for j in range(n)))
-    return [samples[i] for i in sorted(kept)]
+    return _per_object(samples, n, lambda L: ((2 * j + 1) * L // (2 * n) for j in range(n)))
 
 
 def repeat_objects(samples, repeats):

@@ -24,13 +24,12 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import subprocess
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
 import torch
+from timing import timed  # a sibling module: no minireg import, so any commit works
 
 import minireg
 from minireg.diffusion import DiffusionConfig
@@ -70,17 +69,11 @@ def bench(name, args):
         loss.backward()
         opt.step()
 
-    for _ in range(2):
-        step()
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
+    median_ms, min_ms = timed(step, args.repeats, warmup=2)
     return {"net": name, "config": net.config(),
             "parameters": sum(p.numel() for p in net.parameters()),
-            "step_min_s": min(times), "step_median_s": statistics.median(times),
-            "pairs_per_s": args.batch / min(times)}
+            "step_min_s": min_ms / 1e3, "step_median_s": median_ms / 1e3,
+            "pairs_per_s": args.batch / (min_ms / 1e3)}
 
 
 def main():
