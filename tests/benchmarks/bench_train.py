@@ -22,7 +22,7 @@ import platform
 from pathlib import Path
 
 import torch
-from timing import timed
+from timing import add_train_step_args, train_step_row
 
 from minireg.diffusion import DiffusionConfig
 from minireg.lie import random_se3, transform_points
@@ -63,20 +63,12 @@ def bench(name, kwargs, share, args):
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()  # time the work, not its launch
 
-    median_ms, min_ms = timed(step, args.repeats, warmup=2)
-    return {"net": name, "config": net.config(), "share_models": share,
-            "parameters": sum(p.numel() for p in net.parameters()),
-            "step_min_s": min_ms / 1e3, "step_median_s": median_ms / 1e3,
-            "pairs_per_s": args.batch / (min_ms / 1e3)}
+    return train_step_row(step, net, args.batch, args.repeats, net=name, share_models=share)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--n-source", type=int, default=512)
-    p.add_argument("--n-model", type=int, default=1024)
+    add_train_step_args(p)
     p.add_argument("--objects", type=int, default=3)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")

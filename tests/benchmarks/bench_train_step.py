@@ -29,7 +29,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import torch
-from timing import timed  # a sibling module: no minireg import, so any commit works
+from timing import add_train_step_args, train_step_row  # imports no minireg: runs at any commit
 
 import minireg
 from minireg.diffusion import DiffusionConfig
@@ -69,20 +69,12 @@ def bench(name, args):
         loss.backward()
         opt.step()
 
-    median_ms, min_ms = timed(step, args.repeats, warmup=2)
-    return {"net": name, "config": net.config(),
-            "parameters": sum(p.numel() for p in net.parameters()),
-            "step_min_s": min_ms / 1e3, "step_median_s": median_ms / 1e3,
-            "pairs_per_s": args.batch / (min_ms / 1e3)}
+    return train_step_row(step, net, args.batch, args.repeats, net=name)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--n-source", type=int, default=512)
-    p.add_argument("--n-model", type=int, default=1024)
+    add_train_step_args(p)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
