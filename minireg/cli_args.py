@@ -183,6 +183,11 @@ def _check_train(parser, args):
     problem = _folder_problem(Path(args.out))
     if problem:
         parser.error(f"argument --out: {problem}")
+    from .train import run_in_folder
+
+    problem = run_in_folder(args.out, args.resume)
+    if problem:
+        parser.error(f"argument --out: {problem}")
     if args.init and not Path(args.init).is_file():
         parser.error(f"argument --init: no checkpoint file at {args.init}")
     if args.first_step_fraction and args.mode == "plain":

@@ -180,6 +180,22 @@ def _dist_info():
     return 0, 1
 
 
+def run_in_folder(out_dir, resume):
+    """What keeps a run from writing into ``out_dir``, or ``None``: a new run (no ``resume``, or
+    ``resume`` without a ``last.pt`` to resume) refuses a folder that holds another run's
+    ``last.pt`` or ``epochNNN.pt``, so that a kept epoch is never one of another run's."""
+    out_dir = Path(out_dir)
+    last, epochs = out_dir / "last.pt", sorted(out_dir.glob("epoch[0-9][0-9][0-9].pt"))
+    if resume and last.exists():
+        return None
+    if last.exists():
+        return f"{out_dir} holds a run (last.pt): --resume continues it; a new run needs a new folder"
+    if epochs:
+        return (f"{out_dir} holds another run's {epochs[0].name} (and no last.pt to resume): a new "
+                "run needs a new folder")
+    return None
+
+
 def _time_is_up(config, t_start, world, device):
     """Whether ``config.max_minutes`` of wall time have passed since ``t_start``.
 
@@ -242,6 +258,9 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
            "torch": str(torch.__version__), "threads": torch.get_num_threads(),
            "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
     start_epoch, start_batch, noise_state = 0, 0, None
+    problem = run_in_folder(out_dir, resume) if out_dir else None
+    if problem:
+        raise FileExistsError(problem)
     if resume and out_dir and (out_dir / "last.pt").exists():
         state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
         net.load_state_dict(state["state_dict"])
@@ -259,8 +278,11 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
         if world > 1 else None
     order = torch.Generator().manual_seed(config.seed)
+    shard = len(sampler) if sampler is not None else len(dataset)  # this process's pairs
+    if not shard:
+        raise ValueError("train: the dataset has no pairs")
     loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=sampler is None,
-                        sampler=sampler, collate_fn=collate, drop_last=len(dataset) > config.batch_size,
+                        sampler=sampler, collate_fn=collate, drop_last=shard > config.batch_size,
                         num_workers=config.num_workers, generator=order)
     gen = torch.Generator().manual_seed(config.seed + 1000 * rank)
     if noise_state is not None and world == 1:  # saved by rank 0: other ranks keep their seeds
@@ -269,6 +291,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     t_start = time.perf_counter() - log.get("wall_s", 0.0)
     t_saved = time.perf_counter()
     stop = False
+    done = (start_epoch, start_batch)  # where a resume would go on: (epochs done, batches of the next)
     for epoch in range(start_epoch, config.epochs):
         for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
             if hasattr(obj, "set_epoch"):
@@ -300,15 +323,17 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
                 _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state())
                 t_saved = time.perf_counter()
         start_batch = 0
+        complete = not stop or i + 1 == len(loader)  # a stop after the last batch ends the epoch
+        done = (epoch + 1, 0) if complete else (epoch, i + 1)  # a stop resumes at the next batch
         epoch_s = time.perf_counter() - t0
-        log["epochs"].append({"epoch": epoch + 1, "loss": total / max(count, 1), "pairs": count,
-                              "seconds": epoch_s, "pairs_per_s": count / max(epoch_s, 1e-9),
-                              "complete": not stop})
+        if count:  # a resume after the epoch's last batch has no batches left to log
+            log["epochs"].append({"epoch": epoch + 1, "loss": total / count, "pairs": count,
+                                  "seconds": epoch_s, "pairs_per_s": count / max(epoch_s, 1e-9),
+                                  "complete": complete})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            done = (epoch, i + 1) if stop else (epoch + 1, 0)  # a stop resumes at the next batch
             _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
-            if config.keep_epochs and not stop:
+            if config.keep_epochs and complete:
                 shutil.copyfile(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
         if stop:
             break
@@ -317,7 +342,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         dist.all_gather_object(sums, _checksum(net))
         log["rank_checksums"] = sums
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
-            _save_state(out_dir, net, opt, len(log["epochs"]), 0, log)
+            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
         dist.barrier()  # no rank leaves (and tears down) while rank 0 still writes
     return net, log
 

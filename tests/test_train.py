@@ -290,6 +290,8 @@ def test_ddp_ranks_stop_together_when_one_rank_runs_out_of_time(tmp_path):
     assert 0 < first["pairs"] < 8  # of its 8 pairs (4 batches of 2)
     a, b = log["rank_checksums"]
     assert a == b  # both ranks took the same optimiser steps
+    state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert (state["epoch"], state["batch"]) == (0, first["pairs"] // 2)  # resumes where it stopped
 
 
 def test_the_correspondence_loss_adds_to_eq13():
@@ -349,6 +351,38 @@ def test_a_time_limit_inside_an_epoch_saves_where_it_stopped(tmp_path):
     train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
     assert (state["epoch"], state["batch"]) == (0, 1)
+
+
+def test_a_time_limit_after_an_epochs_last_batch_ends_that_epoch(tmp_path, monkeypatch):
+    """A stop that falls after the epoch's last batch is the epoch's end: it is logged complete,
+    kept, and the resume starts the next epoch (no empty epoch with loss 0 in the log)."""
+    import minireg.train as training
+
+    reads = iter([False, True])  # the budget runs out after batch 2 of 2
+    monkeypatch.setattr(training, "_time_is_up", lambda *a: next(reads))
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP, keep_epochs=True,
+                      max_minutes=30.0)
+    _, log = train(cfg, _object_samples(4), out_dir=tmp_path, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    assert (state["epoch"], state["batch"]) == (1, 0) and (tmp_path / "epoch001.pt").exists()
+    assert [(e["epoch"], e["pairs"], e["complete"]) for e in log["epochs"]] == [(1, 4, True)]
+    monkeypatch.setattr(training, "_time_is_up", lambda *a: False)
+    _, log = train(cfg, _object_samples(4), out_dir=tmp_path, resume=True, progress=False,
+                   device="cpu")
+    assert [(e["epoch"], e["pairs"], e["complete"]) for e in log["epochs"]] == \
+        [(1, 4, True), (2, 4, True)]
+
+
+def test_a_new_run_refuses_a_folder_that_holds_another_run(tmp_path):
+    """Without ``resume`` a run would overwrite ``last.pt`` and leave the other run's kept
+    epochs beside its own; ``resume`` continues the run that is there."""
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP, keep_epochs=True)
+    train(cfg, _samples(4), out_dir=tmp_path, progress=False, device="cpu")
+    with pytest.raises(FileExistsError, match=r"holds a run \(last\.pt\): --resume continues it"):
+        train(cfg, _samples(4), out_dir=tmp_path, progress=False, device="cpu")
+    (tmp_path / "last.pt").unlink()
+    with pytest.raises(FileExistsError, match="holds another run's epoch001.pt"):
+        train(cfg, _samples(4), out_dir=tmp_path, resume=True, progress=False, device="cpu")
 
 
 def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
