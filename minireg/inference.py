@@ -49,8 +49,8 @@ class Registrar(RegistrationMethod):
             model of a known object is the same cloud for every scan of it, so its encoding
             (``net.encode_model``: graph, normals, point-pair features, attention memory) is
             computed once per object, as a deployed pose estimator would. A cached encoding is
-            reused only for a cloud with equal values and while the network's weights are
-            unchanged (no optimiser step or ``load_state_dict`` since); results are identical.
+            reused only for a cloud with equal values and while the network's weights have the
+            values they had (compared with a kept copy); results are identical.
         starts: registrations per pair, from the scan turned by each of
             :func:`~minireg.starts.start_rotations` (1: the paper's single start; 4, 12 or 24);
             the pose whose moved scan fits the model best (:func:`~minireg.starts.fit_error`) is
@@ -89,15 +89,29 @@ class Registrar(RegistrationMethod):
         self.schedule = kind.inference_schedule(steps)  # unknown kinds raise ValueError
         self.model_cache_size = model_cache_size
         self._model_caches = CloudCache(model_cache_size)
+        self._weights_seen, self._generation = None, 0  # see _weights_generation
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""
         if not (self.model_cache_size and isinstance(self.net, Surrogate)):
             return None  # register() encodes it itself
-        weights = _weights_version(self.net)
-        if weights is None:
-            return None
-        return self._model_caches.get(model, self._encode, version=weights)
+        return self._model_caches.get(model, self._encode, version=self._weights_generation())
+
+    def _weights_generation(self):
+        """A number that changes whenever ``net``'s weights (parameters and buffers) differ from
+        those of the last call: compared by value with a kept copy, so that every way of changing
+        them counts (an optimiser step, fused or not, ``load_state_dict``, a write through
+        ``.data``, another network assigned to ``self.net``). About 0.5 ms per call for the shipped
+        nets on a 2-core CPU, under 1% of a registration."""
+        with torch.inference_mode():
+            weights = [t.detach() for t in self.net.state_dict(keep_vars=True).values()]
+            same = self._weights_seen is not None and len(weights) == len(self._weights_seen) and \
+                all(a.shape == b.shape and a.dtype == b.dtype and a.device == b.device
+                    and torch.equal(a, b) for a, b in zip(weights, self._weights_seen, strict=True))
+            if not same:
+                self._weights_seen = [t.clone() for t in weights]
+                self._generation += 1
+        return self._generation
 
     def _encode(self, model):
         with torch.inference_mode():
@@ -146,15 +160,6 @@ class Registrar(RegistrationMethod):
         if not return_trajectory:
             return poses[best]
         return poses[best], (out[1] @ turns)[:, best]
-
-
-def _weights_version(net):
-    """The version counters of ``net``'s parameters and buffers: any in-place update (an optimiser
-    step, ``load_state_dict``) changes them. ``None`` if a tensor has none (an inference tensor)."""
-    try:
-        return tuple(t._version for t in net.state_dict(keep_vars=True).values())
-    except RuntimeError:
-        return None
 
 
 def _check_count(value, name):

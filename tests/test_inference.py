@@ -156,6 +156,23 @@ def test_model_cache_sees_a_changed_cloud_and_changed_weights():
     assert net.encodings == 3
 
 
+def test_model_cache_sees_weights_changed_without_a_version_bump():
+    """A fused Adam step and writes through ``.data`` leave the tensors' version counters as they
+    were; another network assigned to the registrar has counters of its own. The cache compares
+    the weights' values, so none of them reuses a stale encoding."""
+    source, model = pair(B=1)
+    reg = Registrar(tiny_net(), steps=2)
+    reg(source, model)
+    fresh = build_surrogate("dcp", **TINY_DCP)
+    with torch.no_grad():
+        for p, q in zip(reg.net.parameters(), fresh.parameters(), strict=True):
+            p.data.copy_(q)  # no version bump
+    assert torch.equal(reg(source, model), Registrar(fresh.eval(), steps=2)(source, model))
+    torch.manual_seed(5)
+    reg.net = build_surrogate("dcp", **TINY_DCP).eval()  # another network, same architecture
+    assert torch.equal(reg(source, model), Registrar(reg.net, steps=2)(source, model))
+
+
 def test_model_cache_keeps_the_latest_objects():
     sources, models = pair(B=4)
     net = counting(tiny_net())
