@@ -395,7 +395,8 @@ def pose_errors(H_hat, sample, add_fraction=0.1):
         H_hat: ``(..., 4, 4)`` predicted ``H0``.
         sample: dict with ``H0 (..., 4, 4)`` and ``source_centroid (..., 3)`` (metres); optionally
             ``cam_T_m2c`` (derived from H0 when missing), ``model (..., M, 3)`` for ADD(-S),
-            ``model_diameter`` (metres) for the pass test, and ``symmetric`` (bool, default False).
+            ``model_diameter`` (metres) for the pass test, and ``symmetric`` (bool, default False;
+            for a batch also one bool per pair).
         add_fraction: ADD(-S) acceptance threshold as a fraction of the diameter (BOP: 0.1).
     Returns:
         :class:`PoseErrors`; every error is NaN where ``H_hat`` is non-finite or not a rotation.
@@ -415,8 +416,11 @@ def pose_errors(H_hat, sample, add_fraction=0.1):
         T = H0_to_cam_T_m2c(H0, c)
     add_cm = add_pass = None
     if sample.get("model") is not None:
-        sym = bool(sample.get("symmetric", False))
-        add = add_error(T_hat, T, _as_tensor(sample["model"], "sample['model']").double(), sym)
+        model = _as_tensor(sample["model"], "sample['model']").double()
+        sym = torch.as_tensor(sample.get("symmetric", False), dtype=torch.bool)  # () or per pair
+        add = add_error(T_hat, T, model, False)
+        if sym.any():  # ADD-S where the pair's object is symmetric (a batch may hold both kinds)
+            add = torch.where(sym.to(add.device), add_error(T_hat, T, model, True), add)
         add_cm = add * 100.0
         if sample.get("model_diameter") is not None:
             diameter = _as_tensor(sample["model_diameter"], "sample['model_diameter']").double()

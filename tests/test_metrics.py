@@ -354,6 +354,20 @@ def test_pose_errors_add_pass():
     assert pose_errors(good, sample).add_cm is None
 
 
+def test_pose_errors_takes_a_symmetric_flag_per_pair_of_a_batch():
+    """``symmetric=[False, True]`` for a batch: ADD for the first pair, ADD-S for the second (a
+    list read as one bool would have been True for both)."""
+    sample, _ = _pair(3)
+    sample["model"] = ring()
+    spun_H0 = make_H(rot_z(40.0), [0.0, 0.0, 0.0]) @ sample["H0"]  # invisible to ADD-S only
+    batch = {k: torch.stack([v, v]) if isinstance(v, torch.Tensor) else v for k, v in sample.items()}
+    batch["symmetric"] = [False, True]
+    add_cm = pose_errors(torch.stack([spun_H0, spun_H0]), batch).add_cm
+    alone = [pose_errors(spun_H0, {**sample, "symmetric": s}).add_cm for s in (False, True)]
+    torch.testing.assert_close(add_cm, torch.stack(alone))
+    assert add_cm[0] > 1.0 and add_cm[1] < 1e-6
+
+
 def test_paired_bootstrap_counts_and_interval():
     a = torch.tensor([1.0, 6.0, 7.0, float("nan"), 2.0, 9.0])
     same = paired_bootstrap(a, a, 5, samples=200)
