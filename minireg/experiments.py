@@ -330,9 +330,12 @@ def export_run_state(run_state, path, provenance=None, net_options=None, inferen
         extra["inference_schedule"] = {"kind": inference_schedule,
                                        "note": "set at export (minireg export "
                                                "--inference-schedule), chosen on val"}
-    if state["batch"]:  # a mid-epoch save: its batches are not in the log's epochs yet
+    from .train import unlogged_batches
+
+    unlogged = unlogged_batches(state)  # a periodic mid-epoch save's batches after the log
+    if unlogged:
         done = sum(e["pairs"] for e in log["epochs"])
-        extra["pairs_seen"] = done + state["batch"] * config.batch_size * log.get("world_size", 1)
+        extra["pairs_seen"] = done + unlogged * config.batch_size * log.get("world_size", 1)
     return export_checkpoint(Path(path), net, config, log, **provenance, extra=extra)
 
 

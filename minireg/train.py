@@ -268,7 +268,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         noise_state = state.get("noise_rng")
-        _log_restored_batches(log, start_epoch, start_batch, config.batch_size * world)
+        _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
         _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
     elif config.init:
         load_init_weights(net, config.surrogate, config.init, device)
@@ -292,6 +292,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     t_saved = time.perf_counter()
     stop = False
     done = (start_epoch, start_batch)  # where a resume would go on: (epochs done, batches of the next)
+    logged = start_batch  # of done's batches, those the log counts (restored above, if any)
     for epoch in range(start_epoch, config.epochs):
         for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
             if hasattr(obj, "set_epoch"):
@@ -320,11 +321,14 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             if (config.checkpoint_minutes and rank == 0 and out_dir
                     and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
                 log["wall_s"] = time.perf_counter() - t_start
-                _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state())
+                before = start_batch if epoch == start_epoch else 0  # logged before this run
+                _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state(),
+                            logged=before)
                 t_saved = time.perf_counter()
         start_batch = 0
         complete = not stop or i + 1 == len(loader)  # a stop after the last batch ends the epoch
         done = (epoch + 1, 0) if complete else (epoch, i + 1)  # a stop resumes at the next batch
+        logged = done[1]  # this epoch's entries (and those before a resume) count every batch
         epoch_s = time.perf_counter() - t0
         if count:  # a resume after the epoch's last batch has no batches left to log
             log["epochs"].append({"epoch": epoch + 1, "loss": total / count, "pairs": count,
@@ -332,7 +336,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
                                   "complete": complete})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
+            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
             if config.keep_epochs and complete:
                 shutil.copyfile(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
         if stop:
@@ -342,17 +346,29 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         dist.all_gather_object(sums, _checksum(net))
         log["rank_checksums"] = sums
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
-            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state())
+            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
         dist.barrier()  # no rank leaves (and tears down) while rank 0 still writes
     return net, log
 
 
-def _log_restored_batches(log, epoch, batches, pairs_per_batch):
-    """A mid-epoch save that a stop did not log (a periodic save, then the process was killed):
-    its ``batches`` are in the weights, so the log gets an incomplete entry for them (no loss:
-    it was not kept). A stop's save (``--max-minutes``) logged its part of the epoch already."""
+def unlogged_batches(state):
+    """How many of a run state's ``batch`` batches (of the epoch in progress) no log entry counts:
+    those after the last entry of a periodic save, when the process was then killed. States
+    written before ``logged_batches`` was kept: a stop's save counted all of its batches (its last
+    entry is an incomplete one for the same epoch), a periodic save none."""
+    batches, log = state.get("batch", 0), state["log"]
+    if "logged_batches" in state:
+        return batches - state["logged_batches"]
     last = log["epochs"][-1] if log["epochs"] else None
-    if batches and not (last and last["epoch"] == epoch + 1 and not last["complete"]):
+    stopped = last and last["epoch"] == state["epoch"] + 1 and not last["complete"]
+    return 0 if stopped else batches
+
+
+def _log_restored_batches(log, epoch, batches, pairs_per_batch):
+    """A mid-epoch save's ``batches`` that no log entry counts (a periodic save, then the process
+    was killed): they are in the weights, so the log gets an incomplete entry for them (no loss:
+    it was not kept)."""
+    if batches:
         log["epochs"].append({"epoch": epoch + 1, "loss": None, "pairs": batches * pairs_per_batch,
                               "seconds": None, "pairs_per_s": None, "complete": False,
                               "restored": True})
@@ -395,14 +411,17 @@ def _config_dict(config):
     return d
 
 
-def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None):
+def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None, logged=0):
     """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
     the diffusion noise generator's state (a resumed run draws what the uninterrupted one would;
-    each epoch's order is drawn from ``(seed, epoch)``, so ``batch`` batches can be skipped)."""
+    each epoch's order is drawn from ``(seed, epoch)``, so ``batch`` batches can be skipped).
+    ``logged``: how many of those ``batch`` batches the log's entries already count (all of them
+    after a stop, which logs its part of the epoch; none, or those before a resume, after a
+    periodic save)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "noise_rng": noise_rng, "log": log, "net": net_name(log["config"]),
+                "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log, "net": net_name(log["config"]),
                 "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))

@@ -260,6 +260,23 @@ def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
     assert card["data"] == given["data"] and card["epochs_completed"] == 1
 
 
+def test_export_of_a_stopped_run_counts_its_pairs_once(tmp_path):
+    """A ``max_minutes`` stop logs its part of the epoch before it saves: the card's pairs_seen
+    is what was trained, not that part twice."""
+    from minireg.train import train
+
+    samples = [{"source": torch.randn(16, 3) * 0.05, "model": torch.randn(32, 3) * 0.05,
+                "H0": torch.eye(4)} for _ in range(6)]
+    config = TrainConfig(surrogate="dcp", epochs=1, batch_size=2, max_minutes=1e-9,  # 1 batch
+                         net_kwargs={"k": 4, "edge_channels": [8], "emb_dims": 8, "heads": 1,
+                                     "ff_dims": 8})
+    given = {"data": {"dataset": "mine", "split": "train", "pairs": 6},
+             "points": {"n_source": None, "n_model": None}, "command": "minireg train ..."}
+    train(config, samples, out_dir=tmp_path, progress=False, device="cpu", provenance=given)
+    card = experiments.export_run_state(tmp_path / "last.pt", tmp_path / "a.pt")
+    assert card["exported_from"]["batch"] == 1 and card["pairs_seen"] == 2
+
+
 def test_train_config_reads_older_stored_configs():
     config = experiments.train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
                                        "diffusion": {"T": 50}})

@@ -393,7 +393,8 @@ def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
                       max_minutes=1e-9)  # stops (and logs) after the first batch
     train(cfg, samples, out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
-    stopped = dict(state, log={**state["log"], "epochs": []})  # as a kill after a periodic save
+    # as a kill after a periodic save: no entry for the epoch, and none of its batches logged
+    stopped = dict(state, log={**state["log"], "epochs": []}, logged_batches=0)
     killed = tmp_path / "killed"
     killed.mkdir()
     torch.save(stopped, killed / "last.pt")
@@ -403,6 +404,39 @@ def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
         assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
         assert [e["complete"] for e in log["epochs"]] == [False, True, True]
     assert log["epochs"][0]["restored"] and log["epochs"][0]["loss"] is None
+
+
+def test_a_stop_then_a_periodic_save_then_a_kill_logs_every_batch_once(tmp_path, monkeypatch):
+    """Stopped after batch 1, resumed with a save after every batch, killed in batch 4: batches
+    2-3 are in the weights of the last save, and the next resume logs them (once)."""
+    import minireg.train as training
+
+    samples = _object_samples(8)  # 4 batches of 2 per epoch
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                      max_minutes=1e-9)  # stops after the first batch
+    train(cfg, samples, out_dir=tmp_path, progress=False, device="cpu")
+
+    class Killed(Exception):
+        pass
+
+    inputs, calls = training.training_inputs, []
+
+    def killed_in_batch_4(*args):
+        calls.append(1)
+        if len(calls) == 3:  # batches 2 and 3 ran and were saved
+            raise Killed
+        return inputs(*args)
+
+    monkeypatch.setattr(training, "training_inputs", killed_in_batch_4)
+    saving = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                         checkpoint_minutes=1e-9)
+    with pytest.raises(Killed):
+        train(saving, samples, out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    assert (state["epoch"], state["batch"], state["logged_batches"]) == (0, 3, 1)
+    monkeypatch.setattr(training, "training_inputs", inputs)
+    _, log = train(saving, samples, out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
 
 
 def test_first_step_fraction_draws_t_equal_to_T_that_often():
