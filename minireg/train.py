@@ -99,6 +99,9 @@ def collate(samples):
 def distinct_models(batch):
     """One model cloud per distinct object of ``batch``: ``(U, M, 3)`` (each object's first
     pair's cloud) and the ``(B,)`` index of every pair's object into them."""
+    if "obj_id" not in batch:  # collate keeps obj_id only when every sample of the batch has one
+        raise ValueError("share_models: every training sample needs an 'obj_id' (the pairs of one "
+                         "object share its model encoding); a sample of this batch has none")
     ids, index = torch.unique(batch["obj_id"], return_inverse=True)
     pairs = torch.arange(len(index), device=index.device)
     first = pairs.new_full((len(ids),), len(index)).scatter_reduce(0, index, pairs, "amin")

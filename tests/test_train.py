@@ -439,6 +439,14 @@ def test_a_stop_then_a_periodic_save_then_a_kill_logs_every_batch_once(tmp_path,
     assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
 
 
+def test_share_models_names_the_missing_obj_id():
+    samples = _object_samples(4)
+    del samples[1]["obj_id"]
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=2, net_kwargs=TINY_DCP, share_models=True)
+    with pytest.raises(ValueError, match="share_models: every training sample needs an 'obj_id'"):
+        train(cfg, samples, progress=False, device="cpu")
+
+
 def test_first_step_fraction_draws_t_equal_to_T_that_often():
     g = torch.Generator().manual_seed(0)
     assert set(draw_t(4000, 200, 0.0, g).unique().tolist()) <= set(range(1, 201))  # Alg. 1
