@@ -15,6 +15,7 @@ from torch.torch_version import TorchVersion
 
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
+from .geometry import check_cloud_pair
 from .lie import transform_points
 from .methods import RegistrationMethod
 from .nets import build_surrogate
@@ -126,6 +127,7 @@ class Registrar(RegistrationMethod):
         single = source.dim() == 2
         if single:
             source, model = source[None], model[None]
+        check_cloud_pair(source, model, "Registrar")  # one model per source, before any start
         source, model = source[:, :self.n_source], model[:, :self.n_model]
         out = self._register(source, model, return_trajectory)
         if return_trajectory:

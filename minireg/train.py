@@ -270,6 +270,11 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
+        saved_world = log.get("world_size", 1)
+        if start_batch and saved_world != world:  # the skipped batches were other processes' shards
+            raise ValueError(f"{out_dir / 'last.pt'} was saved inside epoch {start_epoch + 1} by "
+                             f"{saved_world} process(es); resume it with {saved_world} (this run "
+                             f"has {world}), or from an epoch's end")
         noise_state = state.get("noise_rng")
         _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
         _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)

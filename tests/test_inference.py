@@ -184,6 +184,14 @@ def test_model_cache_keeps_the_latest_objects():
     assert net.encodings == 4
 
 
+@pytest.mark.parametrize("starts", [1, 12])
+def test_registrar_names_a_batch_mismatch_with_any_number_of_starts(starts):
+    sources, models = pair(B=3)
+    with pytest.raises(ValueError, match="Registrar: 'source' and 'model' have different batch "
+                                         "sizes: 3 and 1"):
+        Registrar(tiny_net(), steps=1, starts=starts)(sources, models[:1])
+
+
 @pytest.mark.parametrize("size", [-1, 1.5, True, "8"])
 def test_registrar_rejects_a_bad_model_cache_size(size):
     with pytest.raises(ValueError, match="'model_cache_size' must be an integer >= 0"):

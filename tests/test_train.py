@@ -447,6 +447,18 @@ def test_share_models_names_the_missing_obj_id():
         train(cfg, samples, progress=False, device="cpu")
 
 
+def test_a_mid_epoch_state_resumes_only_with_its_number_of_processes(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                      max_minutes=1e-9)  # stops after the first batch
+    train(cfg, _object_samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    state["log"]["world_size"] = 2  # as if two DDP processes had saved it
+    torch.save(state, tmp_path / "last.pt")
+    with pytest.raises(ValueError, match=r"saved inside epoch 1 by 2 process\(es\); resume it "
+                                         r"with 2 \(this run has 1\)"):
+        train(cfg, _object_samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
+
+
 def test_first_step_fraction_draws_t_equal_to_T_that_often():
     g = torch.Generator().manual_seed(0)
     assert set(draw_t(4000, 200, 0.0, g).unique().tolist()) <= set(range(1, 201))  # Alg. 1
