@@ -199,6 +199,21 @@ def run_in_folder(out_dir, resume):
     return None
 
 
+def noise_generator(seed, rank, world, saved_state=None, epoch=0, batch=0):
+    """The generator of a process's diffusion noise (t and the twists of Alg. 1).
+
+    One process: seeded by ``seed``, or resumed from ``saved_state`` (then a resumed run draws
+    what the uninterrupted one would). Under DDP each rank has its own stream; only rank 0 saves
+    a state, so a rank resuming at ``(epoch, batch) != (0, 0)`` starts a fresh stream of its own
+    for that point, not its first epoch's draws over again.
+    """
+    if world == 1 and saved_state is not None:
+        return torch.Generator().set_state(saved_state)
+    resumed = world > 1 and (epoch or batch)
+    offset = 1_000_003 * (epoch * 100_000 + batch + 1) if resumed else 0
+    return torch.Generator().manual_seed(seed + 1000 * rank + offset)
+
+
 def _time_is_up(config, t_start, world, device):
     """Whether ``config.max_minutes`` of wall time have passed since ``t_start``.
 
@@ -292,9 +307,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=sampler is None,
                         sampler=sampler, collate_fn=collate, drop_last=shard > config.batch_size,
                         num_workers=config.num_workers, generator=order)
-    gen = torch.Generator().manual_seed(config.seed + 1000 * rank)
-    if noise_state is not None and world == 1:  # saved by rank 0: other ranks keep their seeds
-        gen.set_state(noise_state)
+    gen = noise_generator(config.seed, rank, world, noise_state, start_epoch, start_batch)
     share = config.share_models and world == 1
     t_start = time.perf_counter() - log.get("wall_s", 0.0)
     t_saved = time.perf_counter()

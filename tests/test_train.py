@@ -459,6 +459,21 @@ def test_a_mid_epoch_state_resumes_only_with_its_number_of_processes(tmp_path):
         train(cfg, _object_samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
 
 
+def test_noise_streams_per_rank_and_resume_point():
+    from minireg.train import noise_generator
+
+    def draws(*args):
+        return torch.rand(5, generator=noise_generator(*args)).tolist()
+
+    first = draws(0, 0, 1)
+    assert draws(0, 0, 1) == first  # seeded
+    single = noise_generator(0, 0, 1)
+    single.manual_seed(7)
+    assert draws(0, 0, 1, single.get_state(), 3, 4) == torch.rand(5, generator=single).tolist()
+    ddp = [draws(0, rank, 2) for rank in (0, 1)] + [draws(0, rank, 2, None, 1, 0) for rank in (0, 1)]
+    assert ddp[0] == first and len({tuple(d) for d in ddp}) == 4  # no rank repeats its start
+
+
 def test_first_step_fraction_draws_t_equal_to_T_that_often():
     g = torch.Generator().manual_seed(0)
     assert set(draw_t(4000, 200, 0.0, g).unique().tolist()) <= set(range(1, 201))  # Alg. 1
