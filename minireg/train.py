@@ -442,7 +442,7 @@ def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None, logged=0):
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "last.pt.tmp"
     torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log, "net": net_name(log["config"]),
-                "net_config": net.config()}, tmp)
+                "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log,
+                "net": net_name(log["config"]), "net_config": net.config()}, tmp)
     tmp.replace(out_dir / "last.pt")
     (out_dir / "log.json").write_text(json.dumps(log, indent=1))
