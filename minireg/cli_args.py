@@ -180,12 +180,9 @@ def _check_train(parser, args):
         parser.error(f"argument --match-weight: {args.surrogate} returns no soft correspondences")
     if args.net_kwargs:
         _check_net_kwargs(parser, args.surrogate, args.net_kwargs)
-    problem = _folder_problem(Path(args.out))
-    if problem:
-        parser.error(f"argument --out: {problem}")
     from .train import run_in_folder
 
-    problem = run_in_folder(args.out, args.resume)
+    problem = _folder_problem(Path(args.out)) or run_in_folder(args.out, args.resume)
     if problem:
         parser.error(f"argument --out: {problem}")
     if args.init and not Path(args.init).is_file():

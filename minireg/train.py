@@ -342,9 +342,8 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             if (config.checkpoint_minutes and rank == 0 and out_dir
                     and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
                 log["wall_s"] = time.perf_counter() - t_start
-                before = start_batch if epoch == start_epoch else 0  # logged before this run
                 _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state(),
-                            logged=before)
+                            logged=start_batch)  # the log counts the batches before a resume
                 t_saved = time.perf_counter()
         start_batch = 0
         complete = not stop or i + 1 == len(loader)  # a stop after the last batch ends the epoch
