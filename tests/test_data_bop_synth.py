@@ -1,6 +1,7 @@
 """Renders of the real BOP models: models folder lookup, loading, ids and files kept, pose
-distribution, occluders, independent splits, pairs. Needs the BOP models (``MINIREG_BOP_MODELS``);
-the lookup and error tests run without them."""
+distribution, occluders, independent splits, pairs. Needs the BOP models (the ``bop_models``
+fixture of ``conftest.py``: given by ``MINIREG_BOP_MODELS`` or fetched); the lookup, fetch and
+error tests run without them."""
 
 import json
 import shutil
@@ -18,25 +19,17 @@ from minireg.data.models import ENV_VAR, bop_models_dir, load_bop_objects
 from minireg.lie import transform_points
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*fewer than .* targets")  # tiny renders
-SKIP = "no BOP models: set MINIREG_BOP_MODELS to a folder with tudl/models and lm/models"
 QUIET = synth.DepthNoise(sigma_at_half_m=0.0)  # noise-free depth for geometric checks
 
 
-def _models(ds):
-    try:
-        return bop_models_dir(ds)
-    except FileNotFoundError:
-        pytest.skip(SKIP)
+@pytest.fixture(scope="module")
+def tudl_models(bop_models):
+    return bop_models["tudl"]
 
 
 @pytest.fixture(scope="module")
-def tudl_models():
-    return _models("tudl")
-
-
-@pytest.fixture(scope="module")
-def lm_models():
-    return _models("lmo")
+def lm_models(bop_models):
+    return bop_models["lm"]
 
 
 def _tiny_tudl(**layout_changes):
@@ -89,7 +82,9 @@ def test_missing_models_folder_names_dataset_paths_and_command(tmp_path, monkeyp
         bop_models_dir("tudl", tmp_path / "empty")
     monkeypatch.delenv(ENV_VAR)
     monkeypatch.setenv("MINIREG_DATA_DIR", str(tmp_path / "data"))
-    with pytest.raises(FileNotFoundError, match=r"data/tudl/models.*data/bop/tudl/models"):
+    monkeypatch.setenv("MINIREG_BOP_URL", "http://127.0.0.1:9")  # offline: nothing listens there
+    with pytest.raises(FileNotFoundError, match=r"data/tudl/models.*data/bop/tudl/models.*"
+                                                r"fetching them failed: could not reach"):
         bop_models_dir("tudl")
     with pytest.raises(ValueError, match="'ycbv'"):
         bop_models_dir("ycbv")

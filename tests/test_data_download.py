@@ -408,3 +408,61 @@ def test_cli_models_only_excludes_parts(tmp_path, capsys):
         _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--models-only",
                      "--parts", "base"])
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+# --- issue 35: missing models arrive by themselves, once, checked --------------------------------
+
+@pytest.fixture
+def no_models_here(server, tmp_path, monkeypatch):
+    """A new user's machine: no MINIREG_BOP_MODELS, an empty data folder, the mirror at ``server``."""
+    from minireg.data import models
+
+    monkeypatch.delenv(models.ENV_VAR, raising=False)
+    monkeypatch.setenv("MINIREG_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv(models.URL_ENV_VAR, server.url)
+    monkeypatch.setattr(models, "_failed_fetches", {})
+    return models
+
+
+def test_missing_models_are_fetched_once_and_checked(server, no_models_here, tmp_path, capsys,
+                                                     bop_models):
+    real = bop_models["tudl"]
+    server.files["/tudl/tudl_models.zip"] = _zip(
+        {f"models/{p.name}": p.read_bytes() for p in real.iterdir()})
+    models = no_models_here.bop_models_dir("tudl")
+    assert models == (tmp_path / "data/tudl/models").resolve()
+    assert "fetching the BOP object models of 'tudl' (about 6.5 MB" in capsys.readouterr().err
+    assert no_models_here.bop_models_dir("tudl") == models
+    assert server.log == [("/tudl/tudl_models.zip", None)], "fetched once"
+    assert (models / "obj_000002.ply").read_bytes() == (real / "obj_000002.ply").read_bytes()
+
+
+def test_fetched_models_that_are_not_bops_are_refused(server, no_models_here, tmp_path):
+    _serve_models(server, "tudl")  # a models_info.json and a one-line obj_000001.ply
+    with pytest.raises(FileNotFoundError, match=r"fetching them failed: the fetched models in "
+                       r".*are not BOP's: models_info.json has another SHA-256; obj_000001.ply "
+                       r"has another SHA-256; obj_000002.ply missing"):
+        no_models_here.bop_models_dir("tudl")
+    models = tmp_path / "data/tudl/models"
+    assert not (models / "obj_000001.ply").exists(), "a file that is not BOP's is deleted"
+    assert not (models.parent / ".tudl_models.zip.unpacked").exists(), "a rerun fetches again"
+    with pytest.raises(FileNotFoundError, match="are not BOP's"):
+        no_models_here.bop_models_dir("tudl")
+    assert len(server.log) == 1, "a failed fetch is not tried again in the same process"
+
+
+def test_offline_lookup_says_the_fetch_failed_and_what_to_do(no_models_here, monkeypatch):
+    monkeypatch.setenv(no_models_here.URL_ENV_VAR, f"http://127.0.0.1:{_closed_port()}")
+    with pytest.raises(FileNotFoundError, match=r"no BOP models for 'lmo' \(models of 'lm'\).*"
+                       r"fetching them failed: could not reach .*lm_models.zip.*"
+                       r"download_bop.py --dataset lm --models-only.*MINIREG_BOP_MODELS"):
+        no_models_here.bop_models_dir("lmo")
+
+
+def test_given_models_folder_is_never_fetched_for(server, no_models_here, tmp_path, monkeypatch):
+    monkeypatch.setenv(no_models_here.ENV_VAR, str(tmp_path / "nowhere"))
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        no_models_here.bop_models_dir("tudl")
+    with pytest.raises(FileNotFoundError, match="elsewhere"):
+        no_models_here.bop_models_dir("tudl", tmp_path / "elsewhere")
+    assert server.log == []

@@ -201,8 +201,9 @@ def download_file(url, dest, *, expected_size=None, sha256=None, retries=3, retr
             continue
         except (urllib.error.URLError, OSError) as e:
             reason = getattr(e, "reason", e)
+            resume = f"Rerun to resume from {part}" if part.exists() else "Rerun"
             last = DownloadError(f"could not reach {url} ({reason}); are you offline? "
-                                 f"Rerun to resume from {part} or pass another base URL.")
+                                 f"{resume} or pass another base URL.")
             continue
         if expected_size is not None and total is not None and total != expected_size:
             _discard(part)
