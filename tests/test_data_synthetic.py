@@ -221,3 +221,26 @@ def test_renderer_names_stay_importable_from_synthetic():
     for name in synth.__all__:
         assert hasattr(synth, name), name
     assert synth.make_synthetic_bop is render.make_synthetic_bop and synth.Camera is render.Camera
+
+
+def test_a_split_being_rendered_makes_another_process_wait(tmp_path):
+    """Issue 32: two processes rendered one split at once; the second deleted the first's
+    half-written folder and the first stamped an incomplete split as complete."""
+    import threading
+    import time
+
+    from minireg.data.render import split_lock
+
+    order = []
+
+    def second():
+        with split_lock(tmp_path, "train_synt"):
+            order.append("second")
+
+    with split_lock(tmp_path, "train_synt"):
+        thread = threading.Thread(target=second)
+        thread.start()
+        time.sleep(0.3)
+        order.append("first done")
+    thread.join(timeout=5)
+    assert order == ["first done", "second"]

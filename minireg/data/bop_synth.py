@@ -24,6 +24,7 @@ from . import bop
 from .models import bop_models_dir, load_bop_objects
 from .pairs import build_pairs
 from .paths import data_dir
+from .render import split_lock
 from .synthetic import (
     TRAIN_SPLIT,
     Camera,
@@ -184,8 +185,10 @@ def ensure_bop_synth(name, split="test", models_dir=None, progress=True, root=No
     stamp = root / f"{sdir}.minireg.json"  # written last: the split is complete
     if stamp.exists() and json.loads(stamp.read_text()) == meta:
         return root
-    _render(spec, root, sdir, mdir, fingerprint, progress)
-    bop.write_json(stamp, meta)
+    with split_lock(root, sdir):  # another process may be rendering it: wait, then look again
+        if not (stamp.exists() and json.loads(stamp.read_text()) == meta):
+            _render(spec, root, sdir, mdir, fingerprint, progress)
+            bop.write_json(stamp, meta)
     return root
 
 

@@ -32,6 +32,7 @@ from .render import (
     render_image,
     sample_occluders,
     sample_poses,
+    split_lock,
     view_rotation,
     write_camera,
     write_models,
@@ -117,8 +118,21 @@ def ensure_minireg_synth(split="test", root=None, progress=True, benchmark=MINIR
     root = Path(root).expanduser().resolve() if root else data_dir() / benchmark.name
     stamp = root / f"{sdir}.minireg.json"  # written last: the split is complete
     meta = {"benchmark": config_meta(benchmark), "split": sdir}
-    if stamp.exists() and json.loads(stamp.read_text())["benchmark"] == meta["benchmark"]:
+    if _complete(stamp, meta):
         return root
+    with split_lock(root, sdir):  # another process may be rendering it: wait, then look again
+        if not _complete(stamp, meta):
+            _render_split(root, sdir, benchmark, meta, progress)
+    return root
+
+
+def _complete(stamp, meta):
+    """Whether the split's stamp says it was rendered, complete, for this benchmark."""
+    return stamp.exists() and json.loads(stamp.read_text())["benchmark"] == meta["benchmark"]
+
+
+def _render_split(root, sdir, benchmark, meta, progress):
+    stamp = root / f"{sdir}.minireg.json"
     objects, source = _benchmark_objects(benchmark)
     root.mkdir(parents=True, exist_ok=True)
     write_camera(root, benchmark.config.camera, benchmark.config.noise.depth_scale)
@@ -135,7 +149,6 @@ def ensure_minireg_synth(split="test", root=None, progress=True, benchmark=MINIR
     meta["meshes"] = source
     meta["objects"] = {i + 1: o.name for i, o in enumerate(objects)}
     bop.write_json(stamp, meta)
-    return root
 
 
 def load_minireg_synth(split="test", root=None, progress=True, benchmark=MINIREG_SYNTH,
