@@ -12,7 +12,8 @@ import shlex
 import sys
 import time
 
-from .cli_args import RENDERS, build_parser, export_path
+from .cli_args import build_parser, export_path
+from .data.datasets import RENDERS
 
 # ---- commands ---------------------------------------------------------------------------------
 
@@ -81,19 +82,24 @@ def cmd_train(args):
                           augment=None if args.no_augment else Augment(), seed=args.seed)
     print(f"training {args.surrogate} ({args.mode}) on {len(dataset)} pairs from {args.data}:{split}")
     provenance = _provenance(args, samples, split)
-    net, log = train(config, dataset, out_dir=args.out, resume=args.resume, provenance=provenance)
+    try:
+        net, log = train(config, dataset, out_dir=args.out, resume=args.resume,
+                         provenance=provenance)
+    except (ValueError, FileExistsError) as e:  # a resume that does not fit the run, bad weights
+        raise SystemExit(f"minireg train: error: {e}") from None
     if args.export and int(os.environ.get("RANK", "0")) == 0:  # under torchrun: rank 0 writes
-        from .experiments import export_checkpoint
+        from .checkpoint import export_checkpoint
 
-        path = export_path(args.export)
-        export_checkpoint(path, net, config, log, **provenance)
+        path = export_path(args.export)  # the card of the run's own provenance: one card a state
+        export_checkpoint(path, net, log, **log.get("provenance", provenance))
         print(f"wrote {path} and its card {path.with_suffix('.json').name}")
     return 0
 
 
 def _provenance(args, samples, split):
     """What a checkpoint card records of the run: its data, points per pair and command."""
-    data = {"dataset": args.data, "split": split, "pairs": len(samples)}
+    data = {"dataset": args.data, "split": split, "pairs": len(samples),
+            "augment": not args.no_augment}
     if args.repeat_object:
         data["repeat_objects"] = {str(o): k for o, k in args.repeat_object}
     return {"data": data, "points": {"n_source": args.n_source, "n_model": args.n_model},
@@ -102,7 +108,7 @@ def _provenance(args, samples, split):
 
 def cmd_export(args):
     """``minireg export RUN_STATE DEST``: a kept epoch (or ``last.pt``) as a checkpoint + card."""
-    from .experiments import export_run_state
+    from .checkpoint import export_run_state
 
     path = export_path(args.dest)
     try:

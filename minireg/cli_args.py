@@ -14,11 +14,9 @@ import json
 import math
 from pathlib import Path
 
+from .checkpoint import checkpoint_path
+from .data.datasets import RENDERS
 from .nets import SURROGATE_NAMES
-
-#: ``train --data NAME``: the project's renders of a dataset's objects (no download needed).
-RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
-
 
 # ---- argparse value types: each raises ArgumentTypeError saying what is allowed ---------------
 
@@ -140,12 +138,7 @@ def _check_net_kwargs(parser, model, net_kwargs):
 
 def export_path(export):
     """``--export`` as a path: a bare name goes into the shipped checkpoint folder."""
-    path = Path(export)
-    if path.suffix:
-        return path
-    from .inference import CHECKPOINT_DIR
-
-    return CHECKPOINT_DIR / f"{export}.pt"
+    return checkpoint_path(export)
 
 
 def _check_export(parser, export, flag="argument --export"):
@@ -196,7 +189,7 @@ def _check_train(parser, args):
 def _check_methods(parser, names, no_baselines):
     """Every ``--methods`` name must be a Table 1 row this command can run."""
     from .baselines import METHOD_NAMES
-    from .inference import SHIPPED
+    from .experiments import SHIPPED
 
     unknown = [n for n in names if n not in SHIPPED and n not in METHOD_NAMES]
     if unknown:
@@ -223,7 +216,7 @@ def _check_models(parser, dataset, split="test"):
 def _check_checkpoints(parser, args):
     """``eval --checkpoint ROW=PATH``: a Table 1 learned row (once each) that this run scores,
     and a file; and no ``--update-cards``, whose cards describe the shipped files."""
-    from .inference import SHIPPED
+    from .experiments import SHIPPED
 
     rows = [row for row, _ in args.checkpoint]
     for row, path in args.checkpoint:

@@ -9,13 +9,13 @@ functions here, which a notebook can call too.
 import itertools
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from .checkpoint import checkpoint_path, load_checkpoint
 from .evaluate import evaluate
-from .inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+from .inference import Registrar
 from .nets import surrogate_class
 
 #: Shipped checkpoints, by the row names of the paper's Table 1.
@@ -53,7 +53,7 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
             the plain rows still make one call.
         inference_schedule: the kind of the ``Diff-*`` rows' inference schedule (``"cosine"``,
             ``"linear"``) instead of their cards' (:func:`card_inference_schedule`).
-        folder: the dataset's checkpoint folder under :data:`CHECKPOINT_DIR` (a
+        folder: the dataset's checkpoint folder under :data:`~minireg.checkpoint.CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
         starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
         checkpoints: optional ``{row: path}``: run that checkpoint or training run state
@@ -74,7 +74,7 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
         ckpt = f"{folder}/{stem}" if folder else stem
         if row in checkpoints:
             ckpt = checkpoints[row]
-        elif not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
+        elif not checkpoint_path(ckpt).exists():
             missing.append(row)
             continue
         net, diffusion, card = load_checkpoint(ckpt)
@@ -174,10 +174,10 @@ def retrained_methods(block, seed=0):
     """
     methods = {}
     for row, ckpt in RETRAINED[block].items():
-        if not (CHECKPOINT_DIR / f"{ckpt}.pt").exists():
+        if not checkpoint_path(ckpt).exists():
             raise FileNotFoundError(
                 f"Table 2 block {block!r}, row {row!r}: no checkpoint {ckpt!r} under "
-                f"{CHECKPOINT_DIR}; tests/benchmarks/bench_ablation.py --help gives the command "
+                f"{checkpoint_path(ckpt).parent}; tests/benchmarks/bench_ablation.py --help gives the command "
                 "that trains it")
         net, diffusion, card = load_checkpoint(ckpt)
         methods[row] = Registrar(net, diffusion, diffusion.inference_steps, seed=seed,
@@ -247,111 +247,6 @@ def paired_lines(result):
 
 # ---- checkpoint cards ---------------------------------------------------------------------------
 
-def checkpoint_card(name, net, config, log, data, points, machine, command):
-    """The JSON card of a trained checkpoint (test metrics are added by :func:`update_cards`).
-
-    Args:
-        name: the checkpoint's name (its file stem).
-        net: the trained network.
-        config: its :class:`~minireg.train.TrainConfig`.
-        log: what :func:`~minireg.train.train` returned beside the network.
-        data: ``{"dataset", "split", "pairs"}`` it was trained on.
-        points: ``{"n_source", "n_model"}`` per training pair (``None``: all).
-        machine: where it was trained, in words.
-        command: the command line that trained it.
-    """
-    return {
-        "name": name, "model": config.surrogate, "mode": config.mode,
-        "parameters": sum(p.numel() for p in net.parameters()),
-        "net_config": net.config(), "train_config": log["config"], "data": data,
-        "points": points,  # an epoch cut by --max-minutes (or split by a resume) is not complete
-        "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
-        "pairs_seen": sum(e["pairs"] for e in log["epochs"]),
-        "final_loss": log["epochs"][-1]["loss"] if log["epochs"] else None,  # None: cut in epoch 1
-        "wall_minutes": round(log["wall_s"] / 60, 2),
-        "machine": machine, "command": command,
-    }
-
-
-def export_checkpoint(path, net, config, log, data, points, command, extra=None):
-    """Save a shipped-style checkpoint at ``path`` (a :class:`~pathlib.Path` ending ``.pt``) with
-    its :func:`checkpoint_card` (updated with ``extra``) next to it; returns the card."""
-    import os
-    import platform
-
-    machine = (f"{platform.machine()}, {os.cpu_count()} cores, {log['threads']} torch threads, "
-               f"{log.get('device', 'cpu')}, torch {log['torch']}")
-    card = checkpoint_card(path.stem, net, config, log, data, points, machine, command)
-    card.update(extra or {})
-    save_checkpoint(path, net, config.surrogate, config.diffusion, card)
-    return card
-
-
-def export_run_state(run_state, path, provenance=None, net_options=None, inference_schedule=None):
-    """Save a training run state (``last.pt``, or an ``epochNNN.pt`` kept by ``--keep-epochs``) as
-    a shipped-style checkpoint at ``path`` (``.pt``) with its card; returns the card.
-
-    The card is the one ``minireg train --export`` writes at the end of a run, as if the run had
-    ended at that state, plus ``exported_from`` (the file, its complete epochs and the batches of
-    the next). Its ``data``, ``points`` and ``command`` are the run's ``provenance``, which
-    ``minireg train`` records in the log; pass them for a run trained without it.
-    ``net_options``: weightless options set in the exported network
-    (:meth:`~minireg.nets.base.Surrogate.with_options`, e.g. ``{"num_iter_reverse": 5}`` chosen
-    on val); the card lists them as ``net_options``. ``inference_schedule``: the kind of the
-    Diff- row's fresh inference schedule chosen on val (``"cosine"``, ``"linear"``), recorded as
-    the card's ``inference_schedule`` (:func:`card_inference_schedule`).
-
-    Raises:
-        ValueError: naming the file, if it is not a run state, if neither the run's log nor
-            ``provenance`` says what it was trained on, if an option is not weightless, or if
-            ``inference_schedule`` is not a schedule kind.
-    """
-    net, diffusion, card = load_checkpoint(run_state)
-    if inference_schedule is not None:  # an unknown kind raises here, before anything is written
-        replace(diffusion, schedule=inference_schedule).inference_schedule()
-    if net_options:
-        net = net.with_options(**net_options)
-    if "run_state" not in card:
-        raise ValueError(f"{run_state} is a checkpoint, not a training run state (the last.pt or "
-                         "epochNNN.pt of a minireg train --out folder)")
-    state = card["run_state"]
-    log = state["log"]
-    provenance = provenance or log.get("provenance")
-    if not provenance:
-        raise ValueError(f"{run_state}: the run's log does not record its data and command (a run "
-                         "begun before minireg recorded them); pass provenance={'data': ..., "
-                         "'points': ..., 'command': ...} to minireg.experiments.export_run_state")
-    config = train_config(log["config"])
-    extra = {"exported_from": {"file": str(run_state), "epoch": state["epoch"],
-                               "batch": state["batch"]}}
-    if net_options:
-        extra["net_options"] = dict(net_options)
-    if inference_schedule is not None:
-        extra["inference_schedule"] = {"kind": inference_schedule,
-                                       "note": "set at export (minireg export "
-                                               "--inference-schedule), chosen on val"}
-    from .train import unlogged_batches
-
-    unlogged = unlogged_batches(state)  # a periodic mid-epoch save's batches after the log
-    if unlogged:
-        done = sum(e["pairs"] for e in log["epochs"])
-        extra["pairs_seen"] = done + unlogged * config.batch_size * log.get("world_size", 1)
-    return export_checkpoint(Path(path), net, config, log, **provenance, extra=extra)
-
-
-def train_config(stored):
-    """The :class:`~minireg.train.TrainConfig` of a run's stored config dict (its ``log["config"]``;
-    older runs named the surrogate ``model``; fields a later minireg dropped are ignored)."""
-    from dataclasses import fields
-
-    from .train import TrainConfig, net_name
-
-    known = {f.name for f in fields(TrainConfig)}
-    kwargs = {k: v for k, v in stored.items() if k in known}
-    kwargs["surrogate"] = net_name(stored)
-    return TrainConfig(**kwargs)
-
-
 def update_cards(result, dataset, n_pairs, folder="", rows=None):
     """Write each shipped checkpoint's test metrics from ``result`` into its JSON card.
 
@@ -361,7 +256,7 @@ def update_cards(result, dataset, n_pairs, folder="", rows=None):
         n_pairs: how many test pairs ran.
         folder: the dataset's checkpoint folder (see :func:`shipped_methods`).
         rows: ``{row: checkpoint name}`` to write instead of Table 1's (e.g. a block of
-            :data:`RETRAINED`); names are relative to :data:`CHECKPOINT_DIR`, ``folder`` unused.
+            :data:`RETRAINED`); names are relative to :data:`~minireg.checkpoint.CHECKPOINT_DIR`, ``folder`` unused.
     Returns:
         the paths of the cards written.
     """
@@ -371,7 +266,7 @@ def update_cards(result, dataset, n_pairs, folder="", rows=None):
     for row, ckpt in rows.items():
         if row not in result.methods:
             continue
-        path = CHECKPOINT_DIR / f"{ckpt}.json"
+        path = checkpoint_path(ckpt).with_suffix(".json")
         card = json.loads(path.read_text())
         s = result.summary(row)
         card["test_metrics"] = {"dataset": dataset, "split": "test", "pairs": n_pairs,

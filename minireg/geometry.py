@@ -4,6 +4,8 @@ The SVD head of both networks and the oracle share this one solve; its backward 
 out so that it stays finite when singular values coincide.
 """
 
+import numbers
+
 import torch
 
 from .lie import se3_from_rt, se3_inverse, so3_hat, so3_vee
@@ -104,3 +106,9 @@ def check_cloud_pair(source, model, fn=None):
         where = f"{fn}: " if fn else ""
         raise ValueError(f"{where}'source' and 'model' have different batch sizes: "
                          f"{source.shape[0]} and {model.shape[0]}")
+
+
+def check_count(value, name):
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"'{name}' must be an integer >= 1, got {value!r}")

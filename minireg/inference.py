@@ -4,27 +4,18 @@ A :class:`Registrar` is a :class:`~minireg.methods.RegistrationMethod` (``method
 T_model_from_source``, single pairs or stacks), the interface the classical baselines share.
 """
 
-import json
 import numbers
-import pickle
-from dataclasses import asdict, replace
-from pathlib import Path
+from dataclasses import replace
 
 import torch
-from torch.torch_version import TorchVersion
 
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
-from .geometry import check_cloud_pair
+from .geometry import check_cloud_pair, check_count
 from .lie import transform_points
 from .methods import RegistrationMethod
-from .nets import build_surrogate
 from .nets.base import Surrogate
 from .starts import fit_error, start_rotations
-
-CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-#: The Table 1 / Table 2 recipes, now in :mod:`minireg.experiments`; still importable from here.
-_EXPERIMENTS = ("SHIPPED", "card_points", "shipped_methods", "ablation_methods")
 
 
 class Registrar(RegistrationMethod):
@@ -67,7 +58,7 @@ class Registrar(RegistrationMethod):
     def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
                  n_model=None, surrogate_kwargs=None, model_cache_size=8, starts=1,
                  fit_truncation=0.02, inference_schedule=None):
-        _check_count(steps, "steps")
+        check_count(steps, "steps")
         self.start_rotations = start_rotations(starts)  # checks 'starts'
         fit_error(torch.zeros(1, 1, 3), torch.zeros(1, 1, 3), fit_truncation)  # checks the cap
         self.starts, self.fit_truncation = starts, float(fit_truncation)
@@ -76,7 +67,7 @@ class Registrar(RegistrationMethod):
             raise ValueError(f"'model_cache_size' must be an integer >= 0, got {model_cache_size!r}")
         for name, n in (("n_source", n_source), ("n_model", n_model)):
             if n is not None:
-                _check_count(n, name)
+                check_count(n, name)
         self.net = net.eval()
         self.surrogate_kwargs = surrogate_kwargs
         self.n_source, self.n_model = n_source, n_model
@@ -164,12 +155,6 @@ class Registrar(RegistrationMethod):
         return poses[best], (out[1] @ turns)[:, best]
 
 
-def _check_count(value, name):
-    """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer >= 1."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"'{name}' must be an integer >= 1, got {value!r}")
-
-
 def _as_cloud(points, name, like):
     """``points`` ``(N, 3)`` or ``(B, N, 3)`` as a tensor with the dtype and device of ``like``.
 
@@ -190,166 +175,6 @@ def _as_cloud(points, name, like):
     return points.to(like)
 
 
-#: What :func:`save_checkpoint` writes into the ``.pt`` file.
 CHECKPOINT_KEYS = ("net", "net_config", "diffusion", "state_dict")
 
 
-def save_checkpoint(path, net, model_name, diffusion, card):
-    """Write ``path`` (``.pt``: weights + config) and ``path.with_suffix('.json')`` (the card).
-
-    Raises ``ValueError`` (before writing anything) if ``diffusion.inference_steps`` is not an
-    integer >= 1: a checkpoint that could only fail when used is not written.
-    """
-    _check_count(diffusion.inference_steps, "inference_steps")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"net": model_name, "net_config": net.config(), "diffusion": asdict(diffusion),
-                "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, path)
-    path.with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=False) + "\n")
-
-
-def _read_checkpoint(path, device):
-    """The dict of :data:`CHECKPOINT_KEYS` in ``path``; ``ValueError`` naming the file otherwise.
-
-    A training run state (``last.pt`` or a kept ``epochNNN.pt`` of :func:`~minireg.train.train`)
-    is read as the checkpoint of its weights (:func:`_from_run_state`).
-    """
-    try:  # weights_only: the file holds only names, plain configs and tensors; TorchVersion is
-        # the str subclass that run states before 2026-12 logged as the torch version
-        with torch.serialization.safe_globals([TorchVersion]):
-            state = torch.load(path, map_location=device, weights_only=True)
-    except EOFError:
-        raise ValueError(f"checkpoint {path} cannot be read: the file is empty or truncated") \
-            from None
-    except pickle.UnpicklingError:  # torch's message suggests weights_only=False: not for this
-        raise ValueError(f"checkpoint {path} cannot be read: not a torch.save file of tensors and "
-                         "plain data (random bytes, text such as JSON, or pickled objects)") \
-            from None
-    except (OSError, RuntimeError, ValueError) as e:  # e.g. a truncated zip, a folder
-        raise ValueError(f"checkpoint {path} cannot be read (corrupt or truncated?): "
-                         f"{type(e).__name__}: {str(e).partition(chr(10))[0]}") from None
-    if is_run_state(state):
-        state = _from_run_state(state, path)
-    problem = _checkpoint_problem(state)
-    if problem:
-        raise ValueError(f"{path} is not a minireg checkpoint: {problem}")
-    return state
-
-
-def is_run_state(state):
-    """Whether a loaded ``.pt`` dict is a training run state (weights, optimiser and log)."""
-    return isinstance(state, dict) and {"state_dict", "optimizer", "log"} <= set(state)
-
-
-def _from_run_state(state, path):
-    """A run state as the keys :func:`save_checkpoint` writes, plus ``"run_state"``: its
-    ``file``, ``epoch`` and ``batch`` (complete epochs, then batches of the next) and ``log``."""
-    log = state["log"]
-    config = log.get("config") if isinstance(log, dict) else None
-    if not isinstance(config, dict) or "diffusion" not in config:
-        raise ValueError(f"{path} is a training run state whose log has no 'config' with a "
-                         "'diffusion' entry: it cannot be read as a checkpoint")
-    from .train import net_name  # here: inference needs none of train's data machinery
-
-    return {"net": state.get("net", net_name(config)), "net_config": state["net_config"],
-            "diffusion": config["diffusion"], "state_dict": state["state_dict"],
-            "run_state": {"file": Path(path).name, "epoch": state["epoch"],
-                          "batch": state.get("batch", 0), "log": log}}
-
-
-def _checkpoint_problem(state):
-    """Why ``state`` is not what :func:`save_checkpoint` writes, or ``""`` if it is."""
-    if not isinstance(state, dict):
-        return f"it holds a {type(state).__name__}, not a dict with the keys {list(CHECKPOINT_KEYS)}"
-    if state and all(isinstance(v, torch.Tensor) for v in state.values()):
-        return (f"it is a bare state_dict (a dict of tensors); save_checkpoint also stores "
-                f"{list(CHECKPOINT_KEYS[:3])}")
-    missing = [key for key in CHECKPOINT_KEYS if key not in state]
-    if missing:
-        return f"missing key(s) {missing} (it has {sorted(map(str, state))})"
-    kinds = {"net": str, "net_config": dict, "diffusion": dict, "state_dict": dict}
-    wrong = [f"'{key}' must be a {kind.__name__}, got {type(state[key]).__name__}"
-             for key, kind in kinds.items() if not isinstance(state[key], kind)]
-    return "; ".join(wrong)
-
-
-def _diffusion_config(stored, path):
-    """The stored ``DiffusionConfig``, with its ``inference_steps`` checked."""
-    try:
-        diffusion = DiffusionConfig(**stored)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"checkpoint {path}: 'diffusion' does not fit DiffusionConfig: {e}") \
-            from None
-    try:
-        _check_count(diffusion.inference_steps, "inference_steps")
-    except ValueError as e:
-        raise ValueError(f"checkpoint {path}: {e}") from None
-    return diffusion
-
-
-def _read_card(card_path):
-    """The card next to a checkpoint as a dict (``{}`` if there is none)."""
-    if not card_path.exists():
-        return {}
-    try:
-        card = json.loads(card_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"checkpoint card {card_path} cannot be read as JSON: {e}") from None
-    kind = "" if isinstance(card, dict) else type(card).__name__
-    if kind:
-        raise ValueError(f"checkpoint card {card_path} must hold a JSON object, got {kind}")
-    return card
-
-
-def load_checkpoint(name_or_path, expect=None, device="cpu"):
-    """Load a checkpoint by shipped name (``"diff-dcp"``) or path; returns ``(net, diffusion, card)``.
-
-    The path may also be a training run state (``last.pt``, or an ``epochNNN.pt`` kept by
-    ``--keep-epochs``): its weights and diffusion config are loaded, and ``card`` is
-    ``{"run_state": {"file", "epoch", "batch", "log"}}`` (``minireg export`` turns a run state
-    into a checkpoint with a full card).
-
-    Args:
-        expect: optional dict of network constructor arguments the caller relies on; a mismatch
-            with the stored config raises ``ValueError`` listing the differing keys.
-    Raises:
-        FileNotFoundError: no such file (the message lists the shipped checkpoints).
-        ValueError: naming the file, if it cannot be read, is not a minireg checkpoint (see
-            :func:`save_checkpoint`), does not fit its stored network, or its card is not JSON.
-    """
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = CHECKPOINT_DIR / f"{name_or_path}.pt"
-    if not path.exists():
-        known = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
-        raise FileNotFoundError(f"no checkpoint at {path}; shipped checkpoints: {known}")
-    state = _read_checkpoint(path, device)
-    cfg = state["net_config"]
-    if expect:
-        diff = {k: (cfg.get(k), v) for k, v in expect.items() if cfg.get(k) != v}
-        if diff:
-            raise ValueError(f"checkpoint {path.name} was trained with a different config "
-                             f"(key: stored vs expected): {diff}")
-    try:
-        net = build_surrogate(state["net"], **cfg)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"checkpoint {path}: cannot build {state['net']!r}({cfg}): {e}") from None
-    try:
-        net.load_state_dict(state["state_dict"])
-    except RuntimeError as e:
-        raise ValueError(f"checkpoint {path.name} does not fit {state['net']}({cfg}): {e}") from None
-    diffusion = _diffusion_config(state["diffusion"], path)
-    card = {"run_state": state["run_state"]} if "run_state" in state else \
-        _read_card(path.with_suffix(".json"))
-    return net.to(device).eval(), diffusion, card
-
-
-def __getattr__(name):
-    """``from minireg.inference import shipped_methods`` (and the rest of :data:`_EXPERIMENTS`)
-    keeps working: the recipes moved up to :mod:`minireg.experiments`, which imports this module,
-    so they are looked up on first use rather than imported here."""
-    if name in _EXPERIMENTS:
-        from . import experiments
-
-        return getattr(experiments, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

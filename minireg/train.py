@@ -11,12 +11,10 @@ Runs on one process, or on several under ``torchrun`` with DistributedDataParall
 gloo on CPUs) and a :class:`~torch.utils.data.distributed.DistributedSampler`.
 """
 
-import json
 import os
 import platform
-import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -25,6 +23,15 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 from tqdm.auto import tqdm
 
+from .checkpoint import (
+    check_kept_epochs,
+    copy_atomic,
+    net_name,
+    read_checkpoint,
+    read_pt,
+    save_run_state,
+    unlogged_batches,
+)
 from .diffusion import DiffusionConfig, q_sample
 from .lie import se3_inverse, transform_points
 from .losses import correspondence_loss, surrogate_l1_loss
@@ -67,7 +74,7 @@ class TrainConfig:
     #: Not in the paper (default 0: Alg. 1's ``t ~ U{1..T}``). Fraction of the diffused pairs drawn
     #: at ``t = T`` instead, the pose the reverse process starts from (``H_T`` near the identity):
     #: the uniform draw leaves most of the rotation to undo in few pairs, and that first step is
-    #: where a reverse process on poses far from the identity fails (``docs/training.md``).
+    #: where a reverse process on poses far from the identity fails (``docs/training-log.md``).
     first_step_fraction: float = 0.0
     #: Start from these weights (a shipped checkpoint or a run's ``last.pt``; same network config,
     #: up to the surrogate's ``weightless_options``)
@@ -152,10 +159,8 @@ def load_init_weights(net, surrogate, path, device="cpu"):
     """Copy the weights of the checkpoint at ``path`` (shipped ``.pt`` or a run's ``last.pt``) into
     ``net``, a ``surrogate`` (``"dcp"``, ...). Raises ``ValueError`` naming the file if it holds no
     weights, another network or another config."""
-    from .inference import _read_checkpoint  # the one reader of checkpoints and run states
-
     try:
-        state = _read_checkpoint(Path(path), device)
+        state = read_checkpoint(Path(path), device)
     except ValueError as e:
         raise ValueError(f"init {path}: {e}") from None
     name, stored = state["net"].lower(), state["net_config"]
@@ -245,9 +250,9 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     ``last.pt``. Returns the trained network (unwrapped from DDP) and the log dict.
 
     ``provenance``: optional ``{"data", "points", "command"}`` (as in a checkpoint card, see
-    :func:`~minireg.experiments.checkpoint_card`), kept in the log and so in every run state, so
+    :func:`~minireg.checkpoint.checkpoint_card`), kept in the log and so in every run state, so
     that any of them can be exported with its full card later
-    (:func:`~minireg.experiments.export_run_state`).
+    (:func:`~minireg.checkpoint.export_run_state`).
 
     Under ``torchrun`` each process runs this with its shard of ``dataset`` (DDP). A process group
     that this call started, it also destroys before returning: left to the interpreter's exit,
@@ -280,7 +285,8 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     if problem:
         raise FileExistsError(problem)
     if resume and out_dir and (out_dir / "last.pt").exists():
-        state = torch.load(out_dir / "last.pt", map_location=device, weights_only=False)
+        state = read_pt(out_dir / "last.pt", device)  # weights_only: a hostile file is refused
+        check_kept_epochs(out_dir, state)
         net.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
@@ -293,6 +299,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         noise_state = state.get("noise_rng")
         _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
         _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
+        _check_same_data(log.get("provenance"), provenance, out_dir / "last.pt")
     elif config.init:
         load_init_weights(net, config.surrogate, config.init, device)
     if provenance is not None:
@@ -342,7 +349,7 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             if (config.checkpoint_minutes and rank == 0 and out_dir
                     and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
                 log["wall_s"] = time.perf_counter() - t_start
-                _save_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state(),
+                save_run_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state(),
                             logged=start_batch)  # the log counts the batches before a resume
                 t_saved = time.perf_counter()
         start_batch = 0
@@ -356,9 +363,9 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
                                   "complete": complete})
         log["wall_s"] = time.perf_counter() - t_start
         if rank == 0 and out_dir:
-            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
+            save_run_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
             if config.keep_epochs and complete:
-                shutil.copyfile(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
+                copy_atomic(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
         if stop:
             break
     if world > 1:
@@ -366,22 +373,9 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
         dist.all_gather_object(sums, _checksum(net))
         log["rank_checksums"] = sums
         if rank == 0 and out_dir:  # the per-epoch save predates the checksums
-            _save_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
+            save_run_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
         dist.barrier()  # no rank leaves (and tears down) while rank 0 still writes
     return net, log
-
-
-def unlogged_batches(state):
-    """How many of a run state's ``batch`` batches (of the epoch in progress) no log entry counts:
-    those after the last entry of a periodic save, when the process was then killed. States
-    written before ``logged_batches`` was kept: a stop's save counted all of its batches (its last
-    entry is an incomplete one for the same epoch), a periodic save none."""
-    batches, log = state.get("batch", 0), state["log"]
-    if "logged_batches" in state:
-        return batches - state["logged_batches"]
-    last = log["epochs"][-1] if log["epochs"] else None
-    stopped = last and last["epoch"] == state["epoch"] + 1 and not last["complete"]
-    return 0 if stopped else batches
 
 
 def _log_restored_batches(log, epoch, batches, pairs_per_batch):
@@ -398,6 +392,28 @@ def _log_restored_batches(log, epoch, batches, pairs_per_batch):
 #: make the resumed run a different experiment than the one its weights and log belong to.
 RESUMABLE_FIELDS = ("epochs", "max_minutes", "checkpoint_minutes", "keep_epochs", "num_workers",
                     "init")
+
+
+#: What a run's provenance records of its data (``{"data": ..., "points": ...}``), by the
+#: ``minireg train`` flag that sets it.
+DATA_FLAGS = {("data", "dataset"): "--data", ("data", "split"): "--split",
+              ("data", "pairs"): "--limit (pairs)", ("data", "repeat_objects"): "--repeat-object",
+              ("data", "augment"): "--no-augment (augment)", ("points", "n_source"): "--n-source",
+              ("points", "n_model"): "--n-model"}
+
+
+def _check_same_data(old, new, path):
+    """A resume trains on the data the run began with: ``ValueError`` naming each data flag
+    whose value differs (both values), unless ``old`` or ``new`` is unknown (``None``). A field
+    that ``old`` does not record (a run begun before minireg recorded it) is not compared."""
+    if not old or not new:
+        return
+    changed = [f"{flag} {old[part][key]!r}, now {new.get(part, {}).get(key)!r}"
+               for (part, key), flag in DATA_FLAGS.items()
+               if key in old.get(part, {}) and old[part][key] != new.get(part, {}).get(key)]
+    if changed:
+        raise ValueError(f"{path}: this run was trained on other data ({'; '.join(changed)}); "
+                         "resume with the same data flags or start a new run (--out)")
 
 
 def _log_resumed_config(log, config, path, epoch, batch):
@@ -419,29 +435,16 @@ def _log_resumed_config(log, config, path, epoch, batch):
         log["config"] = new
 
 
-def net_name(config_dict):
-    """The surrogate's name in a stored ``TrainConfig`` dict (runs before the field was called
-    ``surrogate`` stored it as ``model``)."""
-    return config_dict["surrogate"] if "surrogate" in config_dict else config_dict["model"]
-
-
 def _config_dict(config):
     d = asdict(config)
     d["diffusion"] = asdict(config.diffusion)
     return d
 
 
-def _save_state(out_dir, net, opt, epoch, batch, log, noise_rng=None, logged=0):
-    """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
-    the diffusion noise generator's state (a resumed run draws what the uninterrupted one would;
-    each epoch's order is drawn from ``(seed, epoch)``, so ``batch`` batches can be skipped).
-    ``logged``: how many of those ``batch`` batches the log's entries already count (all of them
-    after a stop, which logs its part of the epoch; none, or those before a resume, after a
-    periodic save)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / "last.pt.tmp"
-    torch.save({"state_dict": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log,
-                "net": net_name(log["config"]), "net_config": net.config()}, tmp)
-    tmp.replace(out_dir / "last.pt")
-    (out_dir / "log.json").write_text(json.dumps(log, indent=1))
+def train_config(stored):
+    """The :class:`TrainConfig` of a run's stored config dict (its ``log["config"]``;
+    older runs named the surrogate ``model``; fields a later minireg dropped are ignored)."""
+    known = {f.name for f in fields(TrainConfig)}
+    kwargs = {k: v for k, v in stored.items() if k in known}
+    kwargs["surrogate"] = net_name(stored)
+    return TrainConfig(**kwargs)

@@ -1,5 +1,7 @@
 """Fixtures shared by the test modules."""
 
+import os
+
 import pytest
 import torch
 
@@ -54,3 +56,20 @@ def random_poses():
         return random_se3(n, trans_scale=0.05, generator=generator, dtype=dtype)
 
     return poses
+
+
+class _RunsCode:
+    """Unpickled, this runs a shell command that touches ``marker``: what a hostile file holds."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.fixture
+def hostile(tmp_path):
+    """``(obj, marker)``: an object whose unpickling would create the file ``marker``."""
+    marker = tmp_path / "code-ran"
+    return _RunsCode(marker), marker

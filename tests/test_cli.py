@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from minireg.bop_results import bop_filename, read_bop_results
+from minireg.checkpoint import CHECKPOINT_DIR
 from minireg.cli import build_parser, main
 from minireg.evaluate import EvalResult
 from minireg.experiments import SHIPPED, card_points, shipped_methods
-from minireg.inference import CHECKPOINT_DIR
 
 
 def test_help_lists_the_commands():
@@ -76,7 +76,8 @@ def test_inference_schedule_flag(capsys):
 
 
 def test_a_stored_config_names_its_surrogate_under_either_key():
-    from minireg.train import TrainConfig, _config_dict, net_name
+    from minireg.checkpoint import net_name
+    from minireg.train import TrainConfig, _config_dict
 
     assert net_name(_config_dict(TrainConfig(surrogate="rpmnet"))) == "rpmnet"
     assert net_name({"model": "dcp", "mode": "plain"}) == "dcp"  # a log from before the rename
@@ -277,13 +278,7 @@ def test_every_pair_skipped_prints_the_report_and_exits(tmp_path, monkeypatch, c
     assert f"no usable pairs in --data {tmp_path} split train_real" in err
 
 
-def test_eval_without_root_renders_the_datasets_test_split(capsys):
-    from minireg.data.models import bop_models_dir
-
-    try:
-        bop_models_dir("tudl")
-    except FileNotFoundError:
-        pytest.skip("no BOP models: set MINIREG_BOP_MODELS to a folder with tudl/models")
+def test_eval_without_root_renders_the_datasets_test_split(capsys, bop_models):
     assert main(["eval", "--dataset", "tudl", "--limit", "2", "--methods", "ICP", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "2 TUD-L (render) test pairs" in out and "| ICP " in out
@@ -298,7 +293,7 @@ def test_eval_without_root_or_models_says_what_to_set(tmp_path, monkeypatch, cap
 
 def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, capsys,
                                                                      tiny_bop_seed3):
-    from minireg.inference import load_checkpoint
+    from minireg.checkpoint import load_checkpoint
 
     run, dest = tmp_path / "run", tmp_path / "picked.pt"
     tiny = '{"k": 8, "edge_channels": [8], "emb_dims": 8, "heads": 1, "ff_dims": 8}'
@@ -350,3 +345,27 @@ def test_export_names_a_missing_file_or_a_file_that_is_no_run_state(tmp_path, ca
     err = _rejected(["export", str(CHECKPOINT_DIR / "dcp.pt"), str(tmp_path / "out.pt")], capsys)
     assert "dcp.pt is a checkpoint, not a training run state" in err
     assert not (tmp_path / "out.pt").exists()
+
+
+def test_a_resume_on_other_data_is_refused_naming_each_flag_and_one_card_per_state(
+        tmp_path, capsys, tiny_bop_seed3):
+    """Issue 32: a resume took changed --limit / --n-source, then wrote another card than
+    `minireg export` of the same state."""
+    from minireg.checkpoint import load_checkpoint
+
+    run = tmp_path / "run"
+    tiny = '{"k": 8, "edge_channels": [8], "emb_dims": 8, "heads": 1, "ff_dims": 8}'
+    base = ["train", "--data", str(tiny_bop_seed3), "--split", "train_synt", "--batch-size", "2",
+            "--n-model", "64", "--net-kwargs", tiny, "--out", str(run)]
+    assert main([*base, "--epochs", "1", "--limit", "6", "--n-source", "32"]) == 0
+    err = _rejected([*base, "--epochs", "2", "--limit", "4", "--n-source", "16", "--resume"],
+                    capsys)
+    assert "this run was trained on other data (--limit (pairs) 6, now 4; --n-source 32, now 16)" \
+        in err
+    assert "Traceback" not in err
+    assert main([*base, "--epochs", "2", "--limit", "6", "--n-source", "32", "--resume",
+                 "--export", str(tmp_path / "a.pt")]) == 0
+    assert main(["export", str(run / "last.pt"), str(tmp_path / "b.pt")]) == 0
+    a, b = (load_checkpoint(tmp_path / f)[2] for f in ("a.pt", "b.pt"))
+    assert a["data"] == b["data"] and a["points"] == b["points"] == {"n_source": 32, "n_model": 64}
+    assert a["command"] == b["command"]  # the command the run began with

@@ -3,24 +3,15 @@
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 
 import pytest
 import torch
 
-from minireg import experiments, inference
+from minireg import checkpoint, experiments
 from minireg.diffusion import DiffusionConfig
 from minireg.nets import build_surrogate
-from minireg.train import TrainConfig
-
-
-def test_recipes_stay_importable_from_inference():
-    from minireg.inference import SHIPPED, ablation_methods, card_points, shipped_methods
-
-    assert SHIPPED is experiments.SHIPPED and card_points is experiments.card_points
-    assert (shipped_methods, ablation_methods) == (experiments.shipped_methods,
-                                                   experiments.ablation_methods)
-    with pytest.raises(AttributeError, match="no attribute 'no_such_recipe'"):
-        inference.no_such_recipe  # noqa: B018
+from minireg.train import TrainConfig, train_config
 
 
 @pytest.mark.parametrize("module, absent", [
@@ -35,15 +26,15 @@ def test_layers_import_only_what_they_need(module, absent):
 
 
 def test_missing_checkpoints_are_listed_not_dropped(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path)
     methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False)
     assert methods == {} and notes == ["note: no shipped checkpoint for DCP, Diff-DCP"]
 
 
 def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
-    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    checkpoint.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
     methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                                 checkpoints={"Diff-DCP": tmp_path / "mine.pt"})
     assert list(methods) == ["Diff-DCP"] and notes == ["note: no shipped checkpoint for DCP"]
@@ -56,9 +47,9 @@ def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path,
 
 
 def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
-    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    checkpoint.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
     chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
     default, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                             checkpoints=chosen)
@@ -71,10 +62,10 @@ def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch
 
 def test_a_card_chooses_the_diff_rows_inference_schedule_and_the_caller_may_override_it(
         tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
     card = {"name": "m", "inference_schedule": {"kind": "linear", "note": "chosen on val"}}
-    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), card)
+    checkpoint.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), card)
     chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
     methods, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                             checkpoints=chosen)
@@ -88,9 +79,9 @@ def test_a_card_chooses_the_diff_rows_inference_schedule_and_the_caller_may_over
 
 
 def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
-    inference.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
+    checkpoint.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), {"name": "m"})
     chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
     plain, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False, checkpoints=chosen)
     assert list(plain) == ["DCP", "Diff-DCP"]
@@ -118,7 +109,7 @@ def test_each_dataset_runs_the_checkpoints_of_its_own_folder(dataset):
     expected = {"synth": 4, "tudl": 4, "lmo": 2}[dataset]  # LM-O ships DCP and Diff-DCP
     assert len(methods) == expected, (folder, sorted(methods), missing)
     for row, method in methods.items():
-        card = json.loads((inference.CHECKPOINT_DIR / folder / f"{experiments.SHIPPED[row]}.json")
+        card = json.loads((checkpoint.CHECKPOINT_DIR / folder / f"{experiments.SHIPPED[row]}.json")
                           .read_text())
         assert method.net.config() == card["net_config"], row
         assert (method.n_source, method.n_model) == tuple(experiments.card_points(card).values())
@@ -127,7 +118,7 @@ def test_each_dataset_runs_the_checkpoints_of_its_own_folder(dataset):
 
 
 def test_unknown_ablation_block_is_named():
-    if not (inference.CHECKPOINT_DIR / "diff-dcp.pt").exists():
+    if not (checkpoint.CHECKPOINT_DIR / "diff-dcp.pt").exists():
         pytest.skip("checkpoints not shipped")
     with pytest.raises(ValueError, match="unknown block 'nope'"):
         experiments.ablation_methods("dcp", "nope")
@@ -136,7 +127,7 @@ def test_unknown_ablation_block_is_named():
 def test_retrained_blocks_are_dcp_only_and_name_a_missing_checkpoint(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="block 'T' retrains Diff-DCP only"):
         experiments.ablation_methods("rpmnet", "T")
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path)
     with pytest.raises(FileNotFoundError, match=r"row 'Linear schedule'.*'ablation/diff-dcp-linear"):
         experiments.ablation_methods("dcp", "trained-schedule")
 
@@ -145,9 +136,8 @@ def test_retrained_blocks_load_their_own_schedule_and_T(tmp_path, monkeypatch):
     net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
     for stem, diffusion in {"a": DiffusionConfig(schedule="linear", T=200),
                             "b": DiffusionConfig(schedule="cosine", T=50)}.items():
-        inference.save_checkpoint(tmp_path / f"{stem}.pt", net, "dcp", diffusion, {"name": stem})
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
-    monkeypatch.setattr(inference, "CHECKPOINT_DIR", tmp_path)
+        checkpoint.save_checkpoint(tmp_path / f"{stem}.pt", net, "dcp", diffusion, {"name": stem})
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path)
     monkeypatch.setitem(experiments.RETRAINED, "T", {"lin": "a", "cos50": "b"})
     methods = experiments.ablation_methods("dcp", "T")
     assert list(methods) == ["lin", "cos50"]
@@ -186,7 +176,7 @@ def test_paired_lines_only_for_rows_that_ran_in_pairs():
 
 
 def test_update_cards_writes_the_metrics_of_the_rows_that_ran(tmp_path, monkeypatch):
-    monkeypatch.setattr(experiments, "CHECKPOINT_DIR", tmp_path)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path)
     (tmp_path / "dcp.json").write_text(json.dumps({"name": "dcp"}))
     written = experiments.update_cards(_Result(["DCP", "ICP"]), "minireg-synth", 3)
     assert written == [tmp_path / "dcp.json"]
@@ -198,17 +188,17 @@ def test_update_cards_writes_the_metrics_of_the_rows_that_ran(tmp_path, monkeypa
 def test_exported_checkpoint_loads_with_its_card(tmp_path):
     net = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
     config = TrainConfig(surrogate="dcp", mode="diffusion", diffusion=DiffusionConfig(gamma_trans=0.02))
-    log = {"config": {"epochs": 3}, "wall_s": 90.0, "threads": 1, "torch": torch.__version__,
+    log = {"config": asdict(config), "wall_s": 90.0, "threads": 1, "torch": torch.__version__,
            "epochs": [{"loss": 0.7, "pairs": 8, "complete": True},   # a resume inside epoch 2:
                       {"loss": 0.6, "pairs": 3, "complete": False},  # its first part, cut
                       {"loss": 0.5, "pairs": 5, "complete": True},   # and the rest
                       {"loss": 0.5, "pairs": 2, "complete": False}]}  # cut by --max-minutes
     data, points = {"dataset": "synth", "split": "train", "pairs": 4}, {"n_source": 8, "n_model": None}
-    card = experiments.export_checkpoint(tmp_path / "mine.pt", net, config, log, data, points,
+    card = checkpoint.export_checkpoint(tmp_path / "mine.pt", net, log, data, points,
                                          "minireg train --export mine")
     assert (card["name"], card["wall_minutes"], card["final_loss"]) == ("mine", 1.5, 0.5)
     assert (card["epochs_completed"], card["pairs_seen"]) == (2, 18)
-    loaded, diffusion, stored = inference.load_checkpoint(tmp_path / "mine.pt")
+    loaded, diffusion, stored = checkpoint.load_checkpoint(tmp_path / "mine.pt")
     assert stored == card and diffusion == config.diffusion
     assert loaded.config() == net.config()
     assert experiments.card_points(stored) == {"n_source": 8, "n_model": None}
@@ -241,22 +231,22 @@ def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
         train(config, CutAfter(samples), out_dir=tmp_path / "run", progress=False, device="cpu")
     state = tmp_path / "run" / "last.pt"
     with pytest.raises(ValueError, match=r"last\.pt: the run's log does not record its data"):
-        experiments.export_run_state(state, tmp_path / "a.pt")
-    card = experiments.export_run_state(state, tmp_path / "a.pt", provenance=given)
+        checkpoint.export_run_state(state, tmp_path / "a.pt")
+    card = checkpoint.export_run_state(state, tmp_path / "a.pt", provenance=given)
     assert card["exported_from"] == {"file": str(state), "epoch": 0, "batch": 2}
     assert (card["epochs_completed"], card["pairs_seen"]) == (0, 4)  # 2 batches of 2
     assert {k: card[k] for k in given} == given and card["name"] == "a"
-    assert inference.load_checkpoint(tmp_path / "a.pt")[2] == card
+    assert checkpoint.load_checkpoint(tmp_path / "a.pt")[2] == card
     with pytest.raises(ValueError, match="unknown schedule 'sigmoid'"):
-        experiments.export_run_state(state, tmp_path / "s.pt", provenance=given,
+        checkpoint.export_run_state(state, tmp_path / "s.pt", provenance=given,
                                      inference_schedule="sigmoid")
     assert not (tmp_path / "s.pt").exists()
     with pytest.raises(ValueError, match=r"dcp\.pt is a checkpoint, not a training run state"):
-        experiments.export_run_state(inference.CHECKPOINT_DIR / "dcp.pt", tmp_path / "b.pt")
+        checkpoint.export_run_state(checkpoint.CHECKPOINT_DIR / "dcp.pt", tmp_path / "b.pt")
     # a run given its provenance keeps it in every state
     train(config, samples, out_dir=tmp_path / "run2", progress=False, device="cpu",
           provenance=given)
-    card = experiments.export_run_state(tmp_path / "run2" / "last.pt", tmp_path / "c.pt")
+    card = checkpoint.export_run_state(tmp_path / "run2" / "last.pt", tmp_path / "c.pt")
     assert card["data"] == given["data"] and card["epochs_completed"] == 1
 
 
@@ -273,11 +263,11 @@ def test_export_of_a_stopped_run_counts_its_pairs_once(tmp_path):
     given = {"data": {"dataset": "mine", "split": "train", "pairs": 6},
              "points": {"n_source": None, "n_model": None}, "command": "minireg train ..."}
     train(config, samples, out_dir=tmp_path, progress=False, device="cpu", provenance=given)
-    card = experiments.export_run_state(tmp_path / "last.pt", tmp_path / "a.pt")
+    card = checkpoint.export_run_state(tmp_path / "last.pt", tmp_path / "a.pt")
     assert card["exported_from"]["batch"] == 1 and card["pairs_seen"] == 2
 
 
 def test_train_config_reads_older_stored_configs():
-    config = experiments.train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
+    config = train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
                                        "diffusion": {"T": 50}})
     assert (config.surrogate, config.mode, config.diffusion.T) == ("rpmnet", "plain", 50)

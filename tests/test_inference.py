@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from minireg.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 from minireg.diffusion import DiffusionConfig
-from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+from minireg.inference import Registrar
 from minireg.lie import random_se3, transform_points
 from minireg.nets import build_surrogate
 from minireg.nets import common as nets_common

@@ -5,13 +5,15 @@ import socket
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import torch
 
+from minireg.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 from minireg.diffusion import DiffusionConfig
 from minireg.experiments import card_points, shipped_methods
-from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint, save_checkpoint
+from minireg.inference import Registrar
 from minireg.lie import random_se3, transform_points
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import RPMNet, build_surrogate
@@ -545,3 +547,47 @@ def test_a_run_state_loads_as_a_checkpoint_of_its_weights(tmp_path):
     torch.save(first, tmp_path / "no_config.pt")
     with pytest.raises(ValueError, match=r"no_config\.pt is a training run state whose log has no"):
         load_checkpoint(tmp_path / "no_config.pt")
+
+
+# --- issue 32: a hostile or damaged run folder ----------------------------------------------------
+
+def test_resume_refuses_a_hostile_last_pt_without_running_it(tmp_path, hostile):
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    state = torch.load(tmp_path / "last.pt", weights_only=True)
+    state["log"]["payload"], marker = hostile
+    torch.save(state, tmp_path / "last.pt")
+    cfg2 = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs=TINY_DCP)
+    with pytest.raises(ValueError, match=r"last\.pt cannot be read: not a torch.save file of "
+                                         r"tensors and plain data .*could run code: refused"):
+        train(cfg2, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    assert not marker.exists(), "the pickle's code ran"
+
+
+def test_a_kept_epoch_is_copied_atomically(tmp_path, monkeypatch):
+    """A copy killed (here: failing) halfway leaves no epochNNN.pt, and no temporary file."""
+    import minireg.checkpoint as ckpt
+
+    def half_copy(src, dst):
+        Path(dst).write_bytes(Path(src).read_bytes()[:100])
+        raise OSError(28, "No space left on device")
+
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP, keep_epochs=True)
+    monkeypatch.setattr(ckpt.shutil, "copyfile", half_copy)
+    with pytest.raises(OSError, match=r"no space left on the device writing .*epoch001\.pt"):
+        train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "log.json"]
+
+
+def test_resume_refuses_a_damaged_kept_epoch_naming_it(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=4, net_kwargs=TINY_DCP, keep_epochs=True)
+    train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    kept = tmp_path / "epoch001.pt"
+    kept.write_bytes(kept.read_bytes()[:1000])  # cut short, as a plain copy killed halfway left it
+    cfg3 = TrainConfig(surrogate="dcp", epochs=3, batch_size=4, net_kwargs=TINY_DCP, keep_epochs=True)
+    with pytest.raises(ValueError, match=r"epoch001\.pt cannot be read .*damaged and cannot be "
+                                         r"restored \(last.pt is at epoch 2\): delete it"):
+        train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    kept.unlink()
+    _, log = train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    assert log["epochs"][-1]["epoch"] == 3

@@ -73,6 +73,10 @@ DATASETS = {
     "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo", objects=LM_OBJECTS),
 }
 
+#: ``train --data NAME`` (and a recipe's ``data``): the project's renders of a dataset's objects,
+#: no download needed, as the dataset whose render they are.
+RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
+
 
 def get_dataset(name):
     """The :class:`DatasetEntry` called ``name``; ``ValueError`` listing the names otherwise."""

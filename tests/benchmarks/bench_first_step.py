@@ -38,9 +38,10 @@ from pathlib import Path
 
 import torch
 
+from minireg.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
-from minireg.inference import CHECKPOINT_DIR, Registrar, load_checkpoint
+from minireg.inference import Registrar
 from minireg.lie import transform_points
 from minireg.metrics import pose_errors, rotation_error_deg
 

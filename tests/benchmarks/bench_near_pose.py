@@ -28,10 +28,10 @@ from pathlib import Path
 import torch
 from bench_first_step import _median, at_true_pose, fixed_point_row
 
+from minireg.checkpoint import load_checkpoint
 from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
 from minireg.diffusion import DiffusionConfig, q_sample
-from minireg.inference import load_checkpoint
 from minireg.lie import se3_inverse, transform_points
 from minireg.losses import correspondence_loss, surrogate_l1_loss
 from minireg.nets import build_surrogate

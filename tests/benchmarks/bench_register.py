@@ -104,7 +104,7 @@ def main():
     args = ap.parse_args()
     nets = {}
     if args.checkpoints:
-        from minireg.inference import load_checkpoint
+        from minireg.checkpoint import load_checkpoint
 
         for name in ["diff-dcp", "diff-rpmnet"]:
             nets[name] = load_checkpoint(name)[0]
