@@ -11,6 +11,7 @@ import os
 import shlex
 import sys
 import time
+from pathlib import Path
 
 from .cli_args import build_parser, export_path
 from .data.datasets import RENDERS
@@ -46,6 +47,8 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
 
 
 def cmd_train(args):
+    if args.list_recipes or args.recipe:
+        return _cmd_recipe(args)
     from .diffusion import DiffusionConfig
     from .train import TrainConfig, train
 
@@ -93,6 +96,20 @@ def cmd_train(args):
         path = export_path(args.export)  # the card of the run's own provenance: one card a state
         export_checkpoint(path, net, log, **log.get("provenance", provenance))
         print(f"wrote {path} and its card {path.with_suffix('.json').name}")
+    return 0
+
+
+def _cmd_recipe(args):
+    """``train --list-recipes`` and ``train --recipe NAME [--out DIR]``."""
+    from .recipes import RECIPES, run_recipe
+
+    if args.list_recipes:
+        print("\n".join(RECIPES))
+        return 0
+    card = run_recipe(args.recipe, args.out, limit=args.limit)
+    path = Path(args.out) / f"{Path(RECIPES[args.recipe].checkpoint).name}.pt"
+    print(f"wrote {path} and its card {path.with_suffix('.json').name} (recipe {args.recipe}, "
+          f"{len(card['recipe']['stages'])} stages)")
     return 0
 
 

@@ -158,8 +158,18 @@ def _check_export_command(parser, args):
     _check_export(parser, args.dest, "argument dest")
 
 
+#: What ``train --recipe`` takes besides itself: a recipe holds every other setting.
+RECIPE_FLAGS = ("--recipe", "--out", "--limit")
+
+
 def _check_train(parser, args):
     """``train`` flags that need each other or the file system."""
+    if args.list_recipes:
+        return
+    if args.recipe:
+        _check_recipe(parser, args)
+        return
+    args.out = args.out or "runs/latest"
     if args.data in RENDERS:
         if args.split not in (None, "train", "val", "test"):
             parser.error(f"argument --split: the render {args.data} has 'train', 'val' and "
@@ -184,6 +194,24 @@ def _check_train(parser, args):
         parser.error("argument --first-step-fraction: plain mode draws no t")
     if args.export:
         _check_export(parser, args.export)
+
+
+def _check_recipe(parser, args):
+    """``train --recipe NAME``: a known recipe, no other training flag, a writable ``--out``."""
+    from .recipes import RECIPES
+
+    if args.recipe not in RECIPES:
+        parser.error(f"argument --recipe: no recipe {args.recipe!r}; choose from "
+                     f"{', '.join(RECIPES)} (minireg train --list-recipes)")
+    others = [a.split("=")[0] for a in args.argv[1:] if a.startswith("--")
+              and a.split("=")[0] not in RECIPE_FLAGS]
+    if others:
+        parser.error(f"argument --recipe: the recipe holds every training setting; got "
+                     f"{', '.join(others)} too (only {', '.join(RECIPE_FLAGS[1:])} go with it)")
+    args.out = args.out or f"runs/{args.recipe}"
+    problem = _folder_problem(Path(args.out))
+    if problem:
+        parser.error(f"argument --out: {problem}")
 
 
 def _check_methods(parser, names, no_baselines):
@@ -340,7 +368,14 @@ def build_parser():
     t.add_argument("--init", default=None,
                    help="start from this checkpoint's weights (same network config), fresh "
                         "optimiser")
-    t.add_argument("--out", default="runs/latest", help="run folder (last.pt, log.json)")
+    t.add_argument("--recipe", default=None,
+                   help="grow a shipped checkpoint again by its recipe (minireg.recipes): every "
+                        "stage in order, resumable (run the same command again), exported with "
+                        "its card; takes only --out (default runs/NAME) and --limit")
+    t.add_argument("--list-recipes", action="store_true", help="print the recipes' names")
+    t.add_argument("--out", default=None,
+                   help="run folder (last.pt, log.json; default runs/latest, with --recipe "
+                        "runs/NAME)")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last.pt (same settings; budgets may "
                         "grow)")

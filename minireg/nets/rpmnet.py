@@ -17,7 +17,7 @@ Attention (``context_heads > 0``, not in RPM-Net): DCP's Transformer block betwe
 and the matching, so that each feature attends to both clouds, as in DCP-v2. The TUD-L
 Diff-RPMNet uses it, with the matching loss at weight 1.0: on val it learned the fixed point
 (started at the true pose, it stays there) that the local-feature runs never learned
-(``docs/training.md``, ``tests/benchmarks/bench_near_pose.py``).
+(``docs/training-log.md``, ``tests/benchmarks/bench_near_pose.py``).
 
 The source moves rigidly between iterations, so its neighbourhoods and point-pair features never
 change and the offsets and normals simply rotate; they are computed once per call. Earlier

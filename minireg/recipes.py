@@ -1,0 +1,261 @@
+"""Recipes: every shipped checkpoint as data, and the one function that grows it again.
+
+A :class:`Recipe` says what a checkpoint is trained on (``data``: a render or minireg-synth), the
+settings of its :class:`~minireg.train.TrainConfig` and points per pair, and its ordered
+:class:`Stage` s: each one training run that starts from the weights the stage before kept,
+changes some settings (a learning rate, the first-step fraction, repeated objects, ...), runs a
+number of epochs, and keeps one of them by its ``keep`` rule:
+
+- ``"last"``: the final weights;
+- ``"val"``: the kept epoch (``epochNNN.pt``) with the highest mean of the four Table 1 fractions
+  (5 deg, 10 deg, 1 cm, 2 cm) on the data's **val** split (never test).
+
+:func:`run_recipe` (``minireg train --recipe NAME``) runs the stages in order in ``OUT/stageK``,
+each resumable (kill it, run the same command: it goes on where it stopped), then exports the
+kept weights as ``OUT/NAME.pt`` with its card, which names the recipe, the commit and the stages
+as run. Names follow the checkpoint folders (``tudl/diff-dcp``); minireg-synth's, at the top of
+the folder, are ``synth/...``.
+
+The shipped checkpoints were grown by hand, stage by stage, with budgets in wall time on a shared
+CPU; their recipes transcribe those stages (their cards' ``stages``) with budgets in epochs (the
+complete epochs each stage ran), so a regrown checkpoint differs from the shipped one by the
+randomness of training (``docs/training.md`` says which were regrown and how they scored).
+"""
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .checkpoint import export_run_state, load_checkpoint, read_checkpoint, write_text_atomic
+from .data.dataset import Augment, PairDataset
+from .data.datasets import RENDERS, get_dataset, repeat_objects
+from .diffusion import DiffusionConfig
+from .evaluate import evaluate
+from .experiments import card_points
+from .inference import Registrar
+from .train import TrainConfig, train
+
+#: Training settings the stages change besides ``TrainConfig`` fields: the data's.
+DATA_SETTINGS = ("repeat_object",)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One training run of a recipe.
+
+    Attributes:
+        note: what the stage does and why, in words.
+        epochs: how many epochs it trains.
+        changes: settings it changes from the recipe's (``TrainConfig`` fields; ``net_kwargs``
+            entries are merged; ``repeat_object``: ``{obj_id: copies}``).
+        keep: which weights go on to the next stage: ``"last"`` or ``"val"`` (module docstring).
+    """
+
+    note: str
+    epochs: int
+    changes: dict = field(default_factory=dict)
+    keep: str = "last"
+
+    def __post_init__(self):
+        if self.keep not in ("last", "val"):
+            raise ValueError(f"stage {self.note!r}: keep must be 'last' or 'val', got {self.keep!r}")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A checkpoint's whole training: data, settings, points per pair, stages, export options.
+
+    Attributes:
+        name: ``dataset/checkpoint`` (``"tudl/diff-dcp"``, ``"synth/dcp"``).
+        data: the training data: ``"synth"``, ``"tudl-synth"`` or ``"lmo-synth"``.
+        settings: ``TrainConfig`` fields (``surrogate``, ``mode``, ``net_kwargs``, ...; the
+            ``diffusion`` entry a dict of :class:`~minireg.diffusion.DiffusionConfig` fields).
+        points: ``{"n_source", "n_model"}`` per training pair (``None``: all).
+        stages: the :class:`Stage` s, in order.
+        export: ``net_options`` and ``inference_schedule`` of the exported checkpoint (settings
+            chosen on val that change no weight).
+    """
+
+    name: str
+    data: str
+    settings: dict
+    stages: tuple
+    points: dict = field(default_factory=lambda: {"n_source": None, "n_model": None})
+    export: dict = field(default_factory=dict)
+
+    @property
+    def checkpoint(self):
+        """The shipped checkpoint's name (:func:`~minireg.checkpoint.checkpoint_path`)."""
+        return self.name.removeprefix("synth/")
+
+    def config(self, stage, **overrides):
+        """The ``TrainConfig`` of stage ``stage`` (an index), with ``overrides`` (budgets, init)."""
+        changes = {k: v for k, v in self.stages[stage].changes.items() if k not in DATA_SETTINGS}
+        settings = {**self.settings, **changes}
+        settings["net_kwargs"] = {**self.settings.get("net_kwargs", {}),
+                                  **changes.get("net_kwargs", {})}
+        settings["diffusion"] = DiffusionConfig(**settings.get("diffusion", {}))
+        return TrainConfig(**settings, epochs=self.stages[stage].epochs, **overrides)
+
+    def repeats(self, stage):
+        """``{obj_id: copies}`` of the stage's training pairs (empty: each pair once)."""
+        return dict(self.stages[stage].changes.get("repeat_object", {}))
+
+
+# ---- the table --------------------------------------------------------------------------------
+
+def _synth(name, surrogate, mode, epochs, **diffusion):
+    """minireg-synth's recipes (Table 1's synthetic rows, Table 2's retrained ablations): one
+    stage, the DCP/RPMNet protocol's 256 / 512 points, translation noise 0.025 m."""
+    return Recipe(name, "synth", {"surrogate": surrogate, "mode": mode,
+                                  "diffusion": {"gamma_trans": 0.025, **diffusion}},
+                  (Stage("from scratch", epochs),), points={"n_source": 256, "n_model": 512})
+
+
+_DCP = {"surrogate": "dcp", "match_weight": 0.1, "share_models": True,
+        "net_kwargs": {"features": "hist+xyz"}}
+_RPMNET = {"surrogate": "rpmnet", "match_weight": 1.0, "share_models": True,
+           "net_kwargs": {"features": "hist+xyz", "radius": None, "context_heads": 2}}
+_FIRST_STEP = {"first_step_fraction": 0.5}  # half the diffused pairs at t = T, Alg. 2's first step
+_ONE_SIZE = {"net_kwargs": {"model_radius": 0.1}}  # every object's clouds at RMS radius 0.1 m
+_FROG_TWICE = {"repeat_object": {2: 2}}  # TUD-L's frog (obj 2), the object that failed
+
+RECIPES = {r.name: r for r in (
+    _synth("synth/dcp", "dcp", "plain", 12),
+    _synth("synth/diff-dcp", "dcp", "diffusion", 12),
+    _synth("synth/rpmnet", "rpmnet", "plain", 14),
+    _synth("synth/diff-rpmnet", "rpmnet", "diffusion", 14),
+    _synth("ablation/diff-dcp-cosine-T50", "dcp", "diffusion", 12, schedule="cosine", T=50),
+    _synth("ablation/diff-dcp-cosine-T100", "dcp", "diffusion", 12, schedule="cosine", T=100),
+    _synth("ablation/diff-dcp-linear-T200", "dcp", "diffusion", 12, schedule="linear", T=200),
+    Recipe("tudl/dcp", "tudl-synth", {**_DCP, "mode": "plain"}, (Stage("from scratch", 18),)),
+    Recipe("tudl/diff-dcp", "tudl-synth", {**_DCP, "mode": "diffusion"}, (
+        Stage("from scratch", 18),
+        Stage("the first reverse step drawn for half the pairs", 11, _FIRST_STEP),
+        Stage("every object at one size", 10, {**_FIRST_STEP, **_ONE_SIZE}),
+        Stage("the frog's pairs twice, Alg. 1's uniform t", 6, {**_ONE_SIZE, **_FROG_TWICE},
+              keep="val"),
+        Stage("the same at a lower learning rate", 6,
+              {**_ONE_SIZE, **_FROG_TWICE, "lr": 3e-4}, keep="val"),
+    ), export={"inference_schedule": "linear"}),
+    Recipe("tudl/rpmnet", "tudl-synth", {**_RPMNET, "mode": "plain"}, (Stage("from scratch", 6),)),
+    Recipe("tudl/diff-rpmnet", "tudl-synth", {**_RPMNET, "mode": "diffusion"}, (
+        Stage("from scratch", 6),
+        Stage("the first reverse step drawn for half the pairs", 7, _FIRST_STEP),
+        Stage("the frog's pairs twice, Alg. 1's uniform t", 6, _FROG_TWICE, keep="val"),
+        Stage("the same at a lower learning rate", 8, {**_FROG_TWICE, "lr": 3e-4}, keep="val"),
+    ), export={"net_options": {"num_iter_reverse": 5}}),
+    Recipe("lmo/dcp", "lmo-synth", {**_DCP, "mode": "plain"}, (Stage("from scratch", 11),)),
+    Recipe("lmo/diff-dcp", "lmo-synth", {**_DCP, "mode": "diffusion"}, (
+        Stage("from scratch", 11),
+        Stage("the first reverse step drawn for half the pairs", 8, _FIRST_STEP),
+        Stage("every object at one size", 7, {**_FIRST_STEP, **_ONE_SIZE}, keep="val"),
+        Stage("the same at a lower learning rate", 5, {**_FIRST_STEP, **_ONE_SIZE, "lr": 3e-4},
+              keep="val"),
+    ), export={"inference_schedule": "linear"}),
+)}
+
+
+def get_recipe(name):
+    """The recipe ``name``; ``KeyError`` listing the recipes otherwise."""
+    if name not in RECIPES:
+        raise KeyError(f"no recipe {name!r}; recipes: {', '.join(RECIPES)}")
+    return RECIPES[name]
+
+
+# ---- running one ------------------------------------------------------------------------------
+
+def training_set(recipe, stage, limit=None, seed=0):
+    """The stage's training pairs as a :class:`~minireg.data.dataset.PairDataset` (fresh points,
+    noise and augmentation every epoch); ``limit``: only the first pairs (a smoke run)."""
+    samples = list(get_dataset(RENDERS[recipe.data]).pairs("train").samples)[:limit]
+    if recipe.repeats(stage):
+        samples = repeat_objects(samples, recipe.repeats(stage))
+    return PairDataset(samples, **recipe.points, augment=Augment(), seed=seed)
+
+
+def _val_scores(recipe, runs, progress):
+    """``{file name: mean of the four fractions}`` of each run state in ``runs`` on val."""
+    val = list(get_dataset(RENDERS[recipe.data]).pairs("val").samples)
+    kind = recipe.export.get("inference_schedule")
+    scores = {}
+    for path in runs:
+        net, diffusion, card = load_checkpoint(path)
+        if recipe.export.get("net_options"):
+            net = net.with_options(**recipe.export["net_options"])
+        diff = recipe.settings["mode"] == "diffusion"
+        method = Registrar(net, diffusion, steps=diffusion.inference_steps if diff else 1,
+                           inference_schedule=kind if diff else None, **card_points(card))
+        s = evaluate({path.name: method}, val, progress=progress).summary(path.name)
+        scores[path.name] = sum(s[k] for k in ("re_5deg", "re_10deg", "te_1cm", "te_2cm")) / 4
+    return scores
+
+
+def _commit():
+    """The git commit of this checkout (``+dirty`` with local changes), or ``None``."""
+    here = Path(__file__).parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, text=True,
+                              capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=here, text=True,
+                               capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def run_recipe(name, out_dir, progress=True, device=None, limit=None):
+    """Grow the checkpoint of recipe ``name`` in ``out_dir``; returns the exported card.
+
+    Stage ``k`` trains in ``out_dir/stage{k}`` (resumed if its ``last.pt`` is there) and, once
+    done, writes ``kept.json`` (the weights kept and, for ``keep="val"``, every kept epoch's val
+    score); a stage with ``kept.json`` is not run again. The kept weights of the last stage are
+    exported as ``out_dir/{checkpoint}.pt`` with its card (``recipe``, ``commit``, ``stages``).
+    ``limit``: train on the first pairs only (a smoke run; the card says so).
+    """
+    recipe = get_recipe(name)
+    out_dir = Path(out_dir)
+    command = f"minireg train --recipe {name} --out {out_dir}"
+    init, stages = None, []
+    for k, stage in enumerate(recipe.stages, start=1):
+        folder = out_dir / f"stage{k}"
+        kept_file = folder / "kept.json"
+        if not kept_file.exists():
+            config = recipe.config(k - 1, init=init, keep_epochs=stage.keep == "val",
+                                   checkpoint_minutes=5.0)
+            dataset = training_set(recipe, k - 1, limit)
+            print(f"recipe {name}, stage {k}/{len(recipe.stages)} ({stage.note}): "
+                  f"{config.epochs} epochs on {len(dataset)} pairs of {recipe.data} in {folder}",
+                  file=sys.stderr)
+            provenance = {"data": {"dataset": recipe.data, "split": "train",
+                                   "pairs": len(dataset)},
+                          "points": dict(recipe.points), "command": command}
+            train(config, dataset, out_dir=folder, resume=(folder / "last.pt").exists(),
+                  device=device, progress=progress, provenance=provenance)
+            kept = {"file": "last.pt"}
+            if stage.keep == "val":
+                runs = sorted(folder.glob("epoch[0-9][0-9][0-9].pt"))
+                scores = _val_scores(recipe, runs, progress)
+                kept = {"file": max(scores, key=scores.get), "val_mean": scores}
+            write_text_atomic(kept_file, json.dumps(kept, indent=1))
+        kept = json.loads(kept_file.read_text())
+        init = str(folder / kept["file"])
+        run = read_checkpoint(Path(init))["run_state"]
+        stages.append({"stage": k, "note": stage.note, "changes": _plain(stage.changes),
+                       "epochs": stage.epochs, "kept": kept,
+                       "wall_minutes": round(run["log"]["wall_s"] / 60, 2)})
+    card_extra = {"recipe": {"name": name, "commit": _commit(), "stages": stages,
+                             **({"limit": limit} if limit else {})}}
+    path = out_dir / f"{Path(recipe.checkpoint).name}.pt"
+    card = export_run_state(init, path, net_options=recipe.export.get("net_options"),
+                            inference_schedule=recipe.export.get("inference_schedule"))
+    card.update(card_extra)
+    write_text_atomic(path.with_suffix(".json"), json.dumps(card, indent=1) + "\n")
+    return card
+
+
+def _plain(changes):
+    """A stage's changes as JSON-able data (object ids as strings)."""
+    return json.loads(json.dumps(changes, default=str))
