@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from .atomic import write_atomically
 from .data.bop import MM
 from .frames import H0_to_cam_T_m2c
 from .lie import is_rotation
@@ -99,18 +100,17 @@ def bop_rows(result, method, samples):
 
 def write_bop_results(path, rows):
     """Write ``rows`` (dicts with ``HEADER``'s keys; ``R (3, 3)``, ``t (3,)`` mm) to ``path``."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(HEADER)
-        for r in rows:
-            R = " ".join(f"{v:.12g}" for v in torch.as_tensor(r["R"]).reshape(-1).tolist())
-            t = " ".join(f"{v:.6f}" for v in torch.as_tensor(r["t"]).reshape(-1).tolist())
-            w.writerow([r["scene_id"], r["im_id"], r["obj_id"], f"{r['score']:.6g}", R, t,
-                        f"{r['time']:.6f}"])
-    tmp.replace(path)
-    return path
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(HEADER)
+            for r in rows:
+                R = " ".join(f"{v:.12g}" for v in torch.as_tensor(r["R"]).reshape(-1).tolist())
+                t = " ".join(f"{v:.6f}" for v in torch.as_tensor(r["t"]).reshape(-1).tolist())
+                w.writerow([r["scene_id"], r["im_id"], r["obj_id"], f"{r['score']:.6g}", R, t,
+                            f"{r['time']:.6f}"])
+
+    return write_atomically(Path(path), write)  # a full disk leaves no .tmp, says so
 
 
 def read_bop_results(path):

@@ -16,23 +16,22 @@ both import from here; above the networks and the diffusion config, which it bui
 
 Every read goes through :func:`read_pt`, with ``weights_only=True``: a file that would run code
 when unpickled (a hostile ``last.pt``, say) is refused, never executed. Every write goes through
-:func:`save_pt` or :func:`copy_atomic`: a temporary file in the same folder, renamed over the
+:func:`save_pt` or :func:`~minireg.atomic.copy_atomic`: a temporary file in the same folder, renamed over the
 destination only once complete, so a kill or a full disk leaves the old file (or none), never a
 truncated one.
 """
 
-import errno
 import json
 import os
 import pickle
 import platform
-import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
 from torch.torch_version import TorchVersion
 
+from .atomic import write_atomically, write_text_atomic
 from .diffusion import DiffusionConfig
 from .geometry import check_count
 from .nets import build_surrogate
@@ -67,49 +66,11 @@ def read_pt(path, device="cpu"):
                          f"{type(e).__name__}: {str(e).partition(chr(10))[0]}") from None
 
 
-def _temporary(path):
-    """A name beside ``path`` that no other process writes (its pid in the name)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
-
-
-def _write_atomically(path, write):
-    """Run ``write(tmp)`` then rename ``tmp`` over ``path``; on any failure delete ``tmp``. A full
-    disk raises ``OSError`` whose message says so in one line, naming ``path``."""
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException as e:
-        tmp.unlink(missing_ok=True)
-        if _disk_full(e):
-            raise OSError(errno.ENOSPC, f"no space left on the device writing {path} (nothing "
-                          "written; the file there before, if any, is unchanged)") from None
-        raise
-    return path
-
-
-def _disk_full(error):
-    """Whether ``error`` is a full disk: ``ENOSPC``, or torch's zip writer failing mid-file."""
-    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
-        return True
-    return isinstance(error, RuntimeError) and ("unexpected pos" in str(error)
-                                                or "No space left" in str(error))
-
-
 def save_pt(obj, path):
-    """``torch.save(obj)`` to ``path`` atomically (see the module docstring). Returns ``path``."""
-    return _write_atomically(path, lambda tmp: torch.save(obj, tmp))
+    """``torch.save(obj)`` to ``path`` atomically (:func:`~minireg.atomic.write_atomically`).
+    Returns ``path``."""
+    return write_atomically(path, lambda tmp: torch.save(obj, tmp))
 
-
-def copy_atomic(src, dst):
-    """Copy the file ``src`` to ``dst`` atomically: ``dst`` is either complete or absent."""
-    return _write_atomically(dst, lambda tmp: shutil.copyfile(src, tmp))
-
-
-def write_text_atomic(path, text):
-    """Write ``text`` to ``path`` atomically (a card, a log). Returns ``path``."""
-    return _write_atomically(path, lambda tmp: Path(tmp).write_text(text))
 
 # ---- checkpoints --------------------------------------------------------------------------------
 

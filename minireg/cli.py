@@ -93,7 +93,8 @@ def cmd_train(args):
     if args.export and int(os.environ.get("RANK", "0")) == 0:  # under torchrun: rank 0 writes
         from .checkpoint import export_checkpoint
 
-        path = export_path(args.export)  # the card of the run's own provenance: one card a state
+        path = export_path(args.export, Path(args.out).resolve().name)  # the run's own
+        # provenance makes the card: one card per state, as minireg export writes it
         export_checkpoint(path, net, log, **log.get("provenance", provenance))
         print(f"wrote {path} and its card {path.with_suffix('.json').name}")
     return 0
@@ -127,7 +128,7 @@ def cmd_export(args):
     """``minireg export RUN_STATE DEST``: a kept epoch (or ``last.pt``) as a checkpoint + card."""
     from .checkpoint import export_run_state
 
-    path = export_path(args.dest)
+    path = export_path(args.dest, Path(args.run_state).resolve().parent.name)
     try:
         card = export_run_state(args.run_state, path, net_options=args.net_options,
                                 inference_schedule=args.inference_schedule)

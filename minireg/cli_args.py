@@ -14,7 +14,6 @@ import json
 import math
 from pathlib import Path
 
-from .checkpoint import checkpoint_path
 from .data.datasets import RENDERS
 from .nets import SURROGATE_NAMES
 
@@ -136,26 +135,35 @@ def _check_net_kwargs(parser, model, net_kwargs):
                      f"its arguments: {known}")
 
 
-def export_path(export):
-    """``--export`` as a path: a bare name goes into the shipped checkpoint folder."""
-    return checkpoint_path(export)
+def export_path(export, name):
+    """``--export`` / ``export DEST`` as the ``.pt`` path to write: a ``.pt`` path as it is;
+    anything without a suffix is a folder, written as ``FOLDER/{name}.pt`` (a bare name no longer
+    writes into the installed package: give the package's path to ship a checkpoint)."""
+    path = Path(export)
+    return path / f"{name}.pt" if not path.suffix else path
 
 
-def _check_export(parser, export, flag="argument --export"):
-    """``--export`` must name a ``.pt`` file whose folder can be made."""
-    path = export_path(export)
+def _check_export(parser, export, name, force, flag="argument --export"):
+    """``--export`` must name a ``.pt`` file (or a folder) that can be written, and that holds no
+    checkpoint yet unless ``force``."""
+    path = export_path(export, name)
     if path.suffix != ".pt":
-        parser.error(f"{flag}: a checkpoint name without suffix or a .pt path, got {export!r}")
+        parser.error(f"{flag}: a .pt path or a folder, got {export!r}")
     problem = f"{path} is a folder" if path.is_dir() else _folder_problem(path.parent)
     if problem:
         parser.error(f"{flag}: {problem}")
+    existing = [p for p in (path, path.with_suffix(".json")) if p.exists()]
+    if existing and not force:
+        parser.error(f"{flag}: {existing[0]} exists (a checkpoint or its card); --force "
+                     "replaces it")
 
 
 def _check_export_command(parser, args):
     """``export RUN_STATE DEST``: the run state must be a file, DEST a writable ``.pt``."""
     if not Path(args.run_state).is_file():
         parser.error(f"argument run_state: no file at {args.run_state}")
-    _check_export(parser, args.dest, "argument dest")
+    _check_export(parser, args.dest, Path(args.run_state).resolve().parent.name, args.force,
+                  "argument dest")
 
 
 #: What ``train --recipe`` takes besides itself: a recipe holds every other setting.
@@ -193,7 +201,7 @@ def _check_train(parser, args):
     if args.first_step_fraction and args.mode == "plain":
         parser.error("argument --first-step-fraction: plain mode draws no t")
     if args.export:
-        _check_export(parser, args.export)
+        _check_export(parser, args.export, Path(args.out).resolve().name, args.force)
 
 
 def _check_recipe(parser, args):
@@ -380,7 +388,10 @@ def build_parser():
                    help="continue the run in --out from its last.pt (same settings; budgets may "
                         "grow)")
     t.add_argument("--export", default=None,
-                   help="checkpoint name (into minireg/checkpoints) or path to write at the end")
+                   help="write the trained network at the end as this .pt checkpoint with its "
+                        "card (a folder: FOLDER/<--out's name>.pt)")
+    t.add_argument("--force", action="store_true",
+                   help="let --export replace an existing checkpoint")
     t.set_defaults(check=functools.partial(_check_train, t))
 
     e = sub.add_parser("eval", help="evaluate shipped checkpoints and baselines (Table 1 layout)")
@@ -426,7 +437,9 @@ def build_parser():
     x = sub.add_parser("export", help="write a run state (last.pt, or an epochNNN.pt of "
                        "--keep-epochs) as a checkpoint with its card")
     x.add_argument("run_state", help="a run state file of minireg train (in its --out folder)")
-    x.add_argument("dest", help="checkpoint name (into minireg/checkpoints) or .pt path")
+    x.add_argument("dest", help="the .pt checkpoint to write, with its card beside it (a "
+                                "folder: FOLDER/<the run folder's name>.pt)")
+    x.add_argument("--force", action="store_true", help="replace an existing checkpoint")
     x.add_argument("--net-options", type=json_object, default=None, metavar="JSON",
                    help="weightless network options to set in the checkpoint, chosen on val "
                         "after training, e.g. '{\"num_iter_reverse\": 5}' for RPMNet")

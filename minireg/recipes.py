@@ -28,7 +28,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .checkpoint import export_run_state, load_checkpoint, read_checkpoint, write_text_atomic
+from .atomic import write_text_atomic
+from .checkpoint import export_run_state, load_checkpoint, read_checkpoint
 from .data.dataset import Augment, PairDataset
 from .data.datasets import RENDERS, get_dataset, repeat_objects
 from .diffusion import DiffusionConfig

@@ -23,9 +23,9 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 from tqdm.auto import tqdm
 
+from .atomic import copy_atomic
 from .checkpoint import (
     check_kept_epochs,
-    copy_atomic,
     net_name,
     read_checkpoint,
     read_pt,

@@ -108,3 +108,26 @@ def test_one_csv_for_several_methods_is_refused_before_writing(tmp_path):
     with pytest.raises(ValueError, match="no poses of method 'DCP'"):  # a method that did not run
         write_method_results({"DCP": tmp_path / "d.csv"}, result, samples)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_leaves_no_partial_results_file(tmp_path, monkeypatch):
+    """Issue 32: --bop-results on a full disk left a 0-byte .csv.tmp."""
+    import builtins
+
+    from minireg.bop_results import write_bop_results
+
+    real_open = builtins.open
+
+    def full_open(path, mode="r", *args, **kwargs):
+        f = real_open(path, mode, *args, **kwargs)
+        if "w" in mode:
+            f.write = lambda *_: (_ for _ in ()).throw(OSError(28, "No space left on device"))
+        return f
+
+    monkeypatch.setattr(builtins, "open", full_open)
+    row = {"scene_id": 1, "im_id": 0, "obj_id": 1, "score": 1.0, "R": torch.eye(3),
+           "t": torch.zeros(3), "time": 0.1}
+    with pytest.raises(OSError, match=r"no space left on the device writing .*m_tudl-test\.csv"):
+        write_bop_results(tmp_path / "m_tudl-test.csv", [row])
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []

@@ -174,7 +174,7 @@ BAD_FLAGS = [  # (argv, the flag, what the message must say)
     (["train", "--n-source", "100000"], "--n-source", "at most 512"),
     (["train", "--n-model", "100000"], "--n-model", "at most 1024"),
     (["train", "--split", "train_real"], "--split", "'train', 'val' and 'test'"),
-    (["train", "--export", "dcp.json"], "--export", "a .pt path"),
+    (["train", "--export", "dcp.json"], "--export", "a .pt path or a folder"),
     (["eval", "--methods", "Bogus", "DCP"], "--methods", "unknown 'Bogus'; choose from 'DCP'"),
     (["eval", "--methods"], "--methods", "expected at least one argument"),
     (["eval", "--methods", "ICP", "--no-baselines"], "--methods", "can not run with --no-baselines"),
@@ -321,8 +321,8 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
     assert net2.model_radius == 0.1 and card2["net_options"] == {"model_radius": 0.1}
     assert card2["net_config"] == {**card["net_config"], "model_radius": 0.1}
     assert all(torch.equal(net2.state_dict()[k], v) for k, v in net.state_dict().items())
-    err = _rejected(["export", str(run / "epoch001.pt"), str(scaled), "--net-options",
-                     '{"emb_dims": 16}'], capsys)
+    err = _rejected(["export", str(run / "epoch001.pt"), str(tmp_path / "other.pt"),
+                     "--net-options", '{"emb_dims": 16}'], capsys)
     assert "DCP.with_options: ['emb_dims'] not among its weightless options" in err
     paced = tmp_path / "paced.pt"  # an inference schedule chosen after training
     assert main(["export", str(run / "epoch001.pt"), str(paced), "--inference-schedule",
@@ -340,7 +340,7 @@ def test_export_names_a_missing_file_or_a_file_that_is_no_run_state(tmp_path, ca
     missing = tmp_path / "nowhere.pt"
     assert f"argument run_state: no file at {missing}" in \
         _rejected(["export", str(missing), str(tmp_path / "out.pt")], capsys)
-    assert "argument dest: a checkpoint name without suffix or a .pt path" in \
+    assert "argument dest: a .pt path or a folder" in \
         _rejected(["export", str(CHECKPOINT_DIR / "dcp.pt"), str(tmp_path / "out.json")], capsys)
     err = _rejected(["export", str(CHECKPOINT_DIR / "dcp.pt"), str(tmp_path / "out.pt")], capsys)
     assert "dcp.pt is a checkpoint, not a training run state" in err
@@ -369,3 +369,31 @@ def test_a_resume_on_other_data_is_refused_naming_each_flag_and_one_card_per_sta
     a, b = (load_checkpoint(tmp_path / f)[2] for f in ("a.pt", "b.pt"))
     assert a["data"] == b["data"] and a["points"] == b["points"] == {"n_source": 32, "n_model": 64}
     assert a["command"] == b["command"]  # the command the run began with
+
+
+def test_export_never_replaces_a_checkpoint_without_force_and_a_folder_is_a_folder(
+        tmp_path, capsys, tiny_bop_seed3):
+    """Issue 32: `minireg export STATE tudl/diff-dcp` replaced the shipped checkpoint and its
+    card; a bare name went into the package; a folder destination wrote a sibling file."""
+    run = tmp_path / "myrun"
+    tiny = '{"k": 8, "edge_channels": [8], "emb_dims": 8, "heads": 1, "ff_dims": 8}'
+    assert main(["train", "--data", str(tiny_bop_seed3), "--split", "train_synt", "--epochs", "1",
+                 "--batch-size", "2", "--limit", "4", "--net-kwargs", tiny, "--out", str(run)]) == 0
+    shipped = CHECKPOINT_DIR / "tudl" / "diff-dcp.pt"
+    before = shipped.read_bytes()
+    err = _rejected(["export", str(run / "last.pt"), str(shipped)], capsys)
+    assert f"argument dest: {shipped} exists (a checkpoint or its card); --force replaces it" in err
+    assert shipped.read_bytes() == before
+    folder = tmp_path / "out"
+    folder.mkdir()
+    assert main(["export", str(run / "last.pt"), str(folder)]) == 0
+    assert (folder / "myrun.pt").is_file() and (folder / "myrun.json").is_file()
+    import os
+
+    os.chdir(tmp_path)  # a bare name is a folder, here: tmp_path/tudl/diff-dcp-mine/myrun.pt
+    assert main(["export", str(run / "last.pt"), "tudl/diff-dcp-mine"]) == 0
+    assert (tmp_path / "tudl" / "diff-dcp-mine" / "myrun.pt").is_file()
+    assert not (CHECKPOINT_DIR / "tudl" / "diff-dcp-mine.pt").exists()
+    err = _rejected(["export", str(run / "last.pt"), str(folder / "myrun.pt")], capsys)
+    assert "exists" in err
+    assert main(["export", str(run / "last.pt"), str(folder / "myrun.pt"), "--force"]) == 0

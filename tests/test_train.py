@@ -566,14 +566,14 @@ def test_resume_refuses_a_hostile_last_pt_without_running_it(tmp_path, hostile):
 
 def test_a_kept_epoch_is_copied_atomically(tmp_path, monkeypatch):
     """A copy killed (here: failing) halfway leaves no epochNNN.pt, and no temporary file."""
-    import minireg.checkpoint as ckpt
+    from minireg import atomic
 
     def half_copy(src, dst):
         Path(dst).write_bytes(Path(src).read_bytes()[:100])
         raise OSError(28, "No space left on device")
 
     cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP, keep_epochs=True)
-    monkeypatch.setattr(ckpt.shutil, "copyfile", half_copy)
+    monkeypatch.setattr(atomic.shutil, "copyfile", half_copy)
     with pytest.raises(OSError, match=r"no space left on the device writing .*epoch001\.pt"):
         train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "log.json"]
