@@ -36,10 +36,18 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
         raise SystemExit(f"minireg: error: {flag} {root}: {e}") from None
     folder = entry.real_train_split if split == "train" and root else split
     where = f"{flag} {root} split {folder}" if root else f"{entry.title(False)} split {split}"
+    report = pairs.report
     if not pairs.samples:
-        print(pairs.report, file=sys.stderr)
+        if not (report.skipped or report.filtered):
+            raise SystemExit(f"minireg: error: no targets in {where}: nothing to use")
+        print(report, file=sys.stderr)
         raise SystemExit(f"minireg: error: no usable pairs in {where}: every instance was "
                          "skipped or filtered (report above)")
+    if report.skipped:  # never silently: the fractions are over what was kept
+        print(report, file=sys.stderr)
+        print(f"minireg: {sum(report.skipped.values())} targets of {where} skipped "
+              f"({', '.join(f'{r}: {n}' for r, n in report.skipped.items())}; report above); "
+              f"{len(pairs.samples)} pairs kept", file=sys.stderr)
     samples = list(pairs.samples)
     if limit is not None:
         samples = samples[:limit]
@@ -150,7 +158,8 @@ def cmd_eval(args):
     from .experiments import paired_lines, table1_methods, update_cards
 
     entry = get_dataset(args.dataset)
-    samples, _ = _samples(args.dataset, args.root, args.split, args.limit)
+    samples, pairs = _samples(args.dataset, args.root, args.split, args.limit)
+    report = pairs.report
     chosen = dict(args.checkpoint or [])
     try:
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
@@ -181,7 +190,14 @@ def cmd_eval(args):
               "the paper, see minireg.starts)")
     t0 = time.perf_counter()
     result = evaluate(methods, samples, progress=not args.quiet, batch_size=args.batch_size)
+    result.skipped = {reason: {"count": n, "examples": report.examples.get(reason, [])}
+                      for reason, n in report.skipped.items()}
     print(table({name: result}))
+    missing = sum(report.skipped.values()) + len(pairs.samples) - len(samples)
+    if missing:
+        print(f"fractions over the {len(samples)} pairs evaluated; {missing} targets are not "
+              f"among them ({sum(report.skipped.values())} skipped, "
+              f"{len(pairs.samples) - len(samples)} beyond --limit)")
     for line in paired_lines(result):
         print(line)
     if args.batch_size > 1:
@@ -201,6 +217,9 @@ def cmd_eval(args):
 
         for method, path in write_method_results(bop_paths, result, samples).items():
             print(f"saved BOP results of {method} to {path}")
+        if missing:
+            print(f"note: these files hold {len(samples)} of the targets; the BOP toolkit counts "
+                  f"the {missing} others as misses")
     print(f"total {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -183,7 +183,7 @@ def _check_train(parser, args):
             parser.error(f"argument --split: the render {args.data} has 'train', 'val' and "
                          f"'test', got {args.split!r}")
     else:
-        _check_root(parser, "--data", args.data)
+        _check_root(parser, "--data", args.data)  # any BOP folder: a new object trains too
     _check_points(parser, args)
     from .nets import surrogate_class
 
@@ -287,6 +287,8 @@ def _check_eval(parser, args):
         _check_models(parser, args.dataset, args.split)
     else:
         _check_root(parser, "--root", args.root)
+        if problem := entry.folder_problem(args.root):
+            parser.error(f"argument --root: {problem}")
         if args.split == "val":
             parser.error("argument --split: a BOP download has no val split; val is the "
                          "render's (run without --root)")

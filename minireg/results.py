@@ -7,11 +7,11 @@ paper's Table 1 numbers and saves to / loads from JSON.
 
 import json
 import math
-import os
 from dataclasses import dataclass, field
 
 import torch
 
+from .atomic import write_text_atomic
 from .metrics import METRICS, paired_bootstrap, summary_metrics
 
 ERROR_FIELDS = tuple(METRICS)  # the fields stored per instance, from the metrics registry
@@ -81,6 +81,10 @@ class EvalResult:
         batch_sizes: ``{method: pairs per call}`` (1 = per-pair latency; more = throughput).
         invalid: ``{method: number of predictions that were non-finite or not a rotation}``;
             their errors are ``None`` (misses). Empty for files written before it existed.
+        skipped: ``{reason: {"count", "examples"}}``: the targets of the data that are not among
+            ``instances`` because they could not be used (a bad camera, an unreadable depth
+            image, ...; :class:`~minireg.data.pair_config.PairReport`), so the fractions are over
+            ``len(instances)`` of ``len(instances) + sum of counts`` targets.
     """
 
     instances: list
@@ -89,6 +93,7 @@ class EvalResult:
     name: str | None = None
     batch_sizes: dict = field(default_factory=dict)
     invalid: dict = field(default_factory=dict)
+    skipped: dict = field(default_factory=dict)
 
     @property
     def methods(self):
@@ -162,26 +167,19 @@ class EvalResult:
     def to_json(self, path):
         """Write compact JSON to ``path`` (NaN and inf anywhere become ``null``; poses to 1e-9).
 
-        Written to a temporary file in the same folder, then moved over ``path``: a failed write
-        leaves any previous file in place.
+        Written atomically (:func:`~minireg.atomic.write_text_atomic`): a failed write leaves any
+        previous file in place.
         """
         poses = {m: [[round(v, 9) for v in H] for H in Hs]  # 1e-9: below float32
                  for m, Hs in self.poses.items()}
         doc = {"format": _FORMAT, "name": self.name, "instances": self.instances,
                "errors": self.errors, "poses": poses, "batch_sizes": self.batch_sizes,
-               "invalid": self.invalid}
+               "invalid": self.invalid, "skipped": self.skipped}
         try:
             text = json.dumps(_json_value(doc), allow_nan=False, separators=(",", ":"))
         except TypeError as err:
             raise TypeError(f"EvalResult.to_json({path}): {err}") from err
-        tmp = f"{path}.{os.getpid()}.tmp"
-        try:
-            with open(tmp, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        write_text_atomic(path, text)
 
     @classmethod
     def from_json(cls, path):
@@ -201,4 +199,4 @@ class EvalResult:
                    poses={m: [[math.nan if v is None else v for v in H] for H in Hs]
                           for m, Hs in doc["poses"].items()},
                    name=doc.get("name"), batch_sizes=doc.get("batch_sizes", {}),
-                   invalid=doc.get("invalid", {}))
+                   invalid=doc.get("invalid", {}), skipped=doc.get("skipped", {}))

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -397,3 +398,46 @@ def test_export_never_replaces_a_checkpoint_without_force_and_a_folder_is_a_fold
     err = _rejected(["export", str(run / "last.pt"), str(folder / "myrun.pt")], capsys)
     assert "exists" in err
     assert main(["export", str(run / "last.pt"), str(folder / "myrun.pt"), "--force"]) == 0
+
+
+def test_a_folder_of_another_dataset_is_refused_before_anything_runs(tmp_path, capsys):
+    """Issue 32: --dataset tudl --root <an LM-O folder> scored LM-O with the TUD-L checkpoints,
+    labelled it TUD-L and wrote *_tudl-test.csv with LM-O object ids."""
+    from minireg.data.datasets import LM_DIAMETERS_MM, TUDL_DIAMETERS_MM
+
+    lmo = tmp_path / "lmo"
+    (lmo / "models").mkdir(parents=True)
+    info = {str(o): {"diameter": d} for o, d in LM_DIAMETERS_MM.items()}
+    (lmo / "models" / "models_info.json").write_text(json.dumps(info))
+    err = _rejected(["eval", "--dataset", "tudl", "--root", str(lmo), "--methods", "ICP"], capsys)
+    assert f"argument --root: {lmo} is not TUD-L: objects [1, 2, 3, 4, 5" in err
+    tudl = tmp_path / "tudl"
+    (tudl / "models").mkdir(parents=True)
+    info = {str(o): {"diameter": d} for o, d in TUDL_DIAMETERS_MM.items()}
+    (tudl / "models" / "models_info.json").write_text(json.dumps(info))
+    err = _rejected(["eval", "--dataset", "lmo", "--root", str(tudl)], capsys)
+    assert "is not Occluded-LINEMOD: objects [1, 2, 3]" in err
+
+
+def test_eval_reports_skipped_targets_and_keeps_them_in_the_result(tmp_path, monkeypatch, capsys,
+                                                                   tiny_bop_seed11):
+    """Issue 32: eval dropped unusable targets and said only 'evaluating ... on 11 pairs'."""
+    from minireg.data import datasets, pairs
+    from minireg.results import EvalResult
+
+    real = pairs.build_pairs
+
+    def build_pairs(root, *args, **kwargs):
+        found = real(tiny_bop_seed11, split="test", targets=None)
+        found.report.count("bad_intrinsics", "test scene 1 image 9: cam_K has NaN")
+        return found
+
+    monkeypatch.setattr(datasets, "build_pairs", build_pairs)
+    out = tmp_path / "r.json"
+    assert main(["eval", "--dataset", "tudl", "--root", str(tmp_path), "--methods", "DCP",
+                 "--no-baselines", "--quiet", "--limit", "3", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "bad_intrinsics: 1" in captured.err and "1 targets of --root" in captured.err
+    assert "fractions over the 3 pairs evaluated;" in captured.out
+    assert EvalResult.from_json(out).skipped == {
+        "bad_intrinsics": {"count": 1, "examples": ["test scene 1 image 9: cam_K has NaN"]}}

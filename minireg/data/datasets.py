@@ -6,8 +6,10 @@ folder holds its real training images, and which shipped checkpoints belong to i
 under ``minireg/checkpoints/``). A new dataset is one :class:`DatasetEntry` in :data:`DATASETS`.
 """
 
+import json
 from dataclasses import dataclass, field
 
+from .bop import BopPaths
 from .pairs import build_pairs
 
 
@@ -25,6 +27,8 @@ class DatasetEntry:
             top level, minireg-synth's).
         objects: ``{obj_id: name}`` of the benchmark's objects, for tables and titles (empty
             where the data names them itself, as minireg-synth's stamp does).
+        diameters_mm: ``{obj_id: diameter}`` of the BOP release's ``models_info.json``: how a
+            folder given as this dataset is recognised (:meth:`folder_problem`).
     """
 
     name: str
@@ -33,6 +37,27 @@ class DatasetEntry:
     render: str | None
     checkpoints: str
     objects: dict = field(default_factory=dict, compare=False)
+    diameters_mm: dict = field(default_factory=dict, compare=False)
+
+    def folder_problem(self, root):
+        """Why the BOP folder ``root`` is not this dataset, or ``None``: an object of its
+        ``models_info.json`` that this dataset lacks, or whose diameter differs by more than 1%
+        (an LM-O folder given as TUD-L, say). ``None`` too when the file is missing or unreadable
+        (the BOP readers then say so, naming it)."""
+        if not self.diameters_mm:
+            return None
+        path = BopPaths.from_root(root).models_dir / "models_info.json"
+        try:
+            info = {int(k): float(v["diameter"]) for k, v in json.loads(path.read_text()).items()}
+        except (OSError, ValueError, TypeError, KeyError, AttributeError):
+            return None
+        ours = self.diameters_mm
+        foreign = sorted(o for o, d in info.items()
+                         if o not in ours or abs(d - ours[o]) > 0.01 * ours[o])
+        if not foreign:
+            return None
+        return (f"{root} is not {self.label}: objects {foreign} of {path} are not {self.label}'s "
+                f"(its objects {sorted(ours)}, diameters {ours} mm); pick its --dataset")
 
     def pairs(self, split="test", root=None, **build_pairs_kwargs):
         """A ``PairSet`` of ``split`` (``train``, ``val``, ``test``): from the BOP folder ``root``
@@ -66,11 +91,20 @@ LM_OBJECTS = {1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "ca
               8: "driller", 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron",
               14: "lamp", 15: "phone"}
 
+#: The objects' diameters in the BOP releases' ``models_info.json`` (mm), LM-O's being LM's.
+TUDL_DIAMETERS_MM = {1: 430.31, 2: 175.7, 3: 352.36}
+LM_DIAMETERS_MM = {1: 102.1, 2: 247.51, 3: 167.35, 4: 172.49, 5: 201.4, 6: 154.55, 7: 124.26,
+                   8: 261.47, 9: 109.0, 10: 164.63, 11: 175.89, 12: 145.54, 13: 278.08, 14: 282.6,
+                   15: 212.36}
+
 DATASETS = {
     "synth": DatasetEntry("synth", "minireg-synth", None, "minireg-synth", ""),
-    "tudl": DatasetEntry("tudl", "TUD-L", "train_real", "tudl", "tudl", objects=TUDL_OBJECTS),
-    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", None, "lmo", objects=LM_OBJECTS),
-    "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo", objects=LM_OBJECTS),
+    "tudl": DatasetEntry("tudl", "TUD-L", "train_real", "tudl", "tudl", objects=TUDL_OBJECTS,
+                         diameters_mm=TUDL_DIAMETERS_MM),
+    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", None, "lmo", objects=LM_OBJECTS,
+                       diameters_mm=LM_DIAMETERS_MM),
+    "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo", objects=LM_OBJECTS,
+                        diameters_mm=LM_DIAMETERS_MM),
 }
 
 #: ``train --data NAME`` (and a recipe's ``data``): the project's renders of a dataset's objects,
