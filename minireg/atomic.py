@@ -1,15 +1,24 @@
-"""Files written atomically: complete at their path, or not there at all.
+"""Files written atomically (complete at their path, or not there at all), and lock files.
 
 Each writer writes a temporary file beside the destination (its name holds the process id, so
 two processes never share one) and renames it over the destination only once the write has
 finished. A kill, an exception or a full disk leaves the file that was there before (or none),
 never a truncated one, and no temporary file: the disk-full case says so in one line.
+
+:func:`exclusive_lock` holds a lock file (``flock``) so that two processes never work on the
+same folder at once (a render split, a training run).
 """
 
+import contextlib
 import errno
 import os
 import shutil
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # not POSIX (Windows): one process at a time is the user's to ensure
+    fcntl = None
 
 
 def _temporary(path):
@@ -51,3 +60,36 @@ def copy_atomic(src, dst):
 def write_text_atomic(path, text):
     """Write ``text`` to ``path`` atomically (a card, a log). Returns ``path``."""
     return write_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
+class LockedError(FileExistsError):
+    """Another process holds the lock (:func:`exclusive_lock` with ``wait=False``)."""
+
+
+@contextlib.contextmanager
+def exclusive_lock(path, wait=True):
+    """Hold an exclusive ``flock`` on the file ``path`` (created, with this process's id in it).
+
+    ``wait=False`` raises :class:`LockedError` naming the holder's pid at once instead of
+    waiting. A no-op where ``fcntl`` is missing.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
+        if fcntl is not None:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "unknown"
+                raise LockedError(f"{path.parent} is in use by another process (pid {holder}, "
+                                  f"holding {path.name})") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(handle, fcntl.LOCK_UN)

@@ -126,6 +126,9 @@ def is_run_state(state):
 def _from_run_state(state, path):
     """A run state as the keys :func:`save_checkpoint` writes, plus ``"run_state"``: its
     ``file``, ``epoch`` and ``batch`` (complete epochs, then batches of the next) and ``log``."""
+    if missing := [k for k in RUN_STATE_KEYS if k not in state]:
+        raise ValueError(f"{path} is a training run state missing {missing}: it cannot be read "
+                         "as a checkpoint")
     log = state["log"]
     config = log.get("config") if isinstance(log, dict) else None
     if not isinstance(config, dict) or "diffusion" not in config:
@@ -236,6 +239,24 @@ def save_run_state(out_dir, net, opt, epoch, batch, log, noise_rng=None, logged=
              "optimizer": opt.state_dict(), "epoch": epoch, "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log,
              "net": net_name(log["config"]), "net_config": net.config()}, out_dir / "last.pt")
     write_text_atomic(out_dir / "log.json", json.dumps(log, indent=1))
+
+
+#: What :func:`save_run_state` writes (besides ``format_version``, ``noise_rng``, ...).
+RUN_STATE_KEYS = ("state_dict", "optimizer", "epoch", "log", "net_config")
+
+
+def read_run_state(path, device="cpu"):
+    """The run state dict in ``path`` (:func:`read_pt`); ``ValueError`` naming the file if it is
+    not one (a checkpoint, another object, keys missing) or was written by a newer minireg."""
+    state = read_pt(path, device)
+    keys = state if isinstance(state, dict) else {}
+    if missing := [k for k in RUN_STATE_KEYS if k not in keys]:
+        raise ValueError(f"{path} is not a complete training run state ({type(state).__name__}): "
+                         f"missing {missing}")
+    if state.get("format_version", 1) > FORMAT_VERSION:
+        raise ValueError(f"{path} has format_version {state['format_version']}: written by a "
+                         "newer minireg than this one; upgrade minireg")
+    return state
 
 
 def check_kept_epochs(out_dir, state):

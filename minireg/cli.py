@@ -33,7 +33,8 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
     try:
         pairs = entry.pairs(split, root, **kwargs)
     except BopFormatError as e:
-        raise SystemExit(f"minireg: error: {flag} {root}: {e}") from None
+        source = f"{flag} {root}" if root is not None else f"the {entry.title(False)} render"
+        raise SystemExit(f"minireg: error: {source}: {e}") from None
     folder = entry.real_train_split if split == "train" and root else split
     where = f"{flag} {root} split {folder}" if root else f"{entry.title(False)} split {split}"
     report = pairs.report

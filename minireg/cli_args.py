@@ -12,6 +12,8 @@ import functools
 import inspect
 import json
 import math
+import re
+import tempfile
 from pathlib import Path
 
 from .data.datasets import RENDERS
@@ -95,10 +97,17 @@ def json_object(text):
 # ---- checks that need several flags or the file system, run before any heavy work -----------
 
 def _folder_problem(path):
-    """Why folder ``path`` can not be made or used (a part of it is a file); None if it can."""
+    """Why folder ``path`` can not be made or used (a part of it is a file, or its nearest
+    existing folder takes no new files: read-only); None if it can."""
     for p in (path, *path.parents):
         if p.exists():
-            return None if p.is_dir() else f"{p} is a file, not a folder"
+            if not p.is_dir():
+                return f"{p} is a file, not a folder"
+            try:  # a real file: os.access says yes to root on a read-only mount or /proc
+                tempfile.TemporaryFile(dir=p).close()
+            except OSError as e:
+                return f"folder {p} is not writable ({e.strerror})"
+            return None
     return None
 
 
@@ -166,6 +175,9 @@ def _check_export_command(parser, args):
                   "argument dest")
 
 
+#: The name the BOP toolkit's ``parse_result_filename`` accepts: ``METHOD_DATASET-SPLIT.csv``.
+BOP_RESULT_NAME = re.compile(r"[A-Za-z0-9-]+_[A-Za-z0-9]+-[A-Za-z0-9]+(_[A-Za-z0-9]+)?\.csv")
+
 #: What ``train --recipe`` takes besides itself: a recipe holds every other setting.
 RECIPE_FLAGS = ("--recipe", "--out", "--limit")
 
@@ -191,17 +203,37 @@ def _check_train(parser, args):
         parser.error(f"argument --match-weight: {args.surrogate} returns no soft correspondences")
     if args.net_kwargs:
         _check_net_kwargs(parser, args.surrogate, args.net_kwargs)
+    k = (args.net_kwargs or {}).get("k")
+    fewest = min((n for n in (args.n_source, args.n_model) if n is not None), default=None)
+    if isinstance(k, int) and fewest is not None and k > fewest:
+        parser.error(f"argument --net-kwargs: k = {k} neighbours, more than the {fewest} points "
+                     "per cloud (--n-source / --n-model)")
     from .train import run_in_folder
 
     problem = _folder_problem(Path(args.out)) or run_in_folder(args.out, args.resume)
     if problem:
         parser.error(f"argument --out: {problem}")
-    if args.init and not Path(args.init).is_file():
-        parser.error(f"argument --init: no checkpoint file at {args.init}")
+    if args.init:
+        _check_init(parser, args)
     if args.first_step_fraction and args.mode == "plain":
         parser.error("argument --first-step-fraction: plain mode draws no t")
     if args.export:
         _check_export(parser, args.export, Path(args.out).resolve().name, args.force)
+
+
+def _check_init(parser, args):
+    """``--init FILE``: a readable checkpoint or run state of this run's network and config,
+    checked before any data is built (it was found only after the data had loaded)."""
+    from .nets import build_surrogate
+    from .train import load_init_weights
+
+    if not Path(args.init).is_file():
+        parser.error(f"argument --init: no checkpoint file at {args.init}")
+    try:
+        net = build_surrogate(args.surrogate, **(args.net_kwargs or {}))
+        load_init_weights(net, args.surrogate, args.init)
+    except ValueError as e:
+        parser.error(f"argument --init: {e}")
 
 
 def _check_recipe(parser, args):
@@ -311,14 +343,26 @@ def _check_eval(parser, args):
         out = Path(args.out)
         if out.is_dir():
             parser.error(f"argument --out: {out} is a folder; give a .json file path")
-        if not out.parent.is_dir():
-            state = "is a file" if out.parent.exists() else "does not exist"
-            parser.error(f"argument --out: folder {out.parent} {state}")
+        _check_writable(parser, "--out", out.parent)
     if args.bop_results:
         dest = Path(args.bop_results)
-        folder = dest.parent if dest.suffix == ".csv" else dest
-        if not folder.is_dir():
-            parser.error(f"argument --bop-results: folder {folder} does not exist")
+        if dest.suffix == ".csv" and not BOP_RESULT_NAME.fullmatch(dest.name):
+            parser.error(f"argument --bop-results: the BOP toolkit reads only files named "
+                         f"METHOD_DATASET-SPLIT.csv (e.g. diff-dcp_{args.dataset}-test.csv), "
+                         f"got {dest.name!r}; or give a folder")
+        if dest.suffix not in ("", ".csv"):
+            parser.error(f"argument --bop-results: a folder or a .csv file, got {dest}")
+        _check_writable(parser, "--bop-results", dest.parent if dest.suffix else dest)
+
+
+def _check_writable(parser, flag, folder):
+    """``folder`` (a flag's destination folder) must exist and take new files: found before the
+    evaluation runs, not after it."""
+    if not folder.is_dir():
+        state = "is a file, not a folder" if folder.exists() else "does not exist"
+        parser.error(f"argument {flag}: folder {folder} {state}")
+    if problem := _folder_problem(folder):
+        parser.error(f"argument {flag}: {problem}")
 
 
 # ---- the parser -------------------------------------------------------------------------------
@@ -326,7 +370,9 @@ def _check_eval(parser, args):
 def build_parser():
     """The ``minireg`` parser; ``args.command`` names the command, ``args.check`` (train, eval,
     export) validates the flags that need each other or the file system."""
-    description = "The ``minireg`` command line: ``train``, ``eval``, ``export`` and ``synth``."
+    description = ("minireg: train the SE(3) diffusion registration networks (train), score them "
+                   "beside the classical baselines (eval), turn a run state into a checkpoint "
+                   "(export), generate minireg-synth (synth).")
     p = argparse.ArgumentParser(prog="minireg", description=description)
     sub = p.add_subparsers(dest="command", required=True)
 

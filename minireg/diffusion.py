@@ -243,11 +243,18 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
                                         else model_features)
             kwargs["source_graph"] = surrogate.encode_source(source)  # X_t = H_t X: rigid motion
         kwargs.update(surrogate_kwargs or {})
-        trajectory = [H]
+        trajectory, lost = [H], torch.zeros(H.shape[0], dtype=torch.bool, device=H.device)
         for t in range(schedule.T, 0, -1):
             pred = surrogate(transform_points(H, source), model, **kwargs)  # X_t = T(X, H_t)
             H = reverse_step(pred, H, t, schedule, options.deterministic, options.generator, scale)
+            lost = lost | ~torch.isfinite(H).flatten(1).all(1)  # a diverged network's NaN pose
+            if lost.any():  # stays NaN (a miss); the others go on from a finite stand-in
+                H = torch.where(lost[:, None, None], torch.eye(4, dtype=H.dtype,
+                                                              device=H.device), H)
             trajectory.append(H)
+        if lost.any():
+            H = torch.where(lost[:, None, None], torch.full_like(H, float("nan")), H)
+            trajectory[-1] = H
         trajectory = torch.stack(trajectory) if return_trajectory else None
     if not options.enable_grad:  # a clone outside inference mode is an ordinary tensor again
         H = H.clone()

@@ -17,6 +17,7 @@ from .checkpoint import checkpoint_path, load_checkpoint
 from .evaluate import evaluate
 from .inference import Registrar
 from .nets import surrogate_class
+from .schedules import SCHEDULE_KINDS
 
 #: Shipped checkpoints, by the row names of the paper's Table 1.
 SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNet": "diff-rpmnet"}
@@ -29,15 +30,31 @@ def card_points(card):
     (chosen on the validation render) if it has them, else the points it was trained with (for a
     training run state, those its log's provenance records: what its export's card would say)."""
     provenance = card.get("run_state", {}).get("log", {}).get("provenance") or {}
-    pts = card.get("inference_points") or card.get("points") or provenance.get("points") or {}
-    return {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
+    key = next((k for k in ("inference_points", "points") if card.get(k)), None)
+    pts = card[key] if key else provenance.get("points") or {}
+    if not isinstance(pts, dict):  # a card's content: a bad value, as every card problem here
+        raise ValueError(f"card {card.get('name', '')!r}: {key or 'points'} must be an object "  # noqa: TRY004
+                         f"{{\"n_source\": N, \"n_model\": M}}, got {pts!r}")
+    points = {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
+    for name, n in points.items():
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            raise ValueError(f"card {card.get('name', '')!r}: {key}.{name} must be an integer "
+                             f">= 1 or null, got {n!r}")
+    return points
 
 
 def card_inference_schedule(card):
     """The kind of inference schedule a card chose on val (its ``inference_schedule``'s
-    ``kind``), or ``None``: the training kind, as the reference code runs it."""
+    ``kind``), or ``None``: the training kind, as the reference code runs it. ``ValueError``
+    for an entry that is not ``{"kind": "cosine" | "linear", ...}`` (a bare string, say)."""
     entry = card.get("inference_schedule")
-    return entry.get("kind") if isinstance(entry, dict) else None
+    if entry is None:
+        return None
+    kind = entry.get("kind") if isinstance(entry, dict) else None
+    if kind not in SCHEDULE_KINDS:
+        raise ValueError(f"card {card.get('name', '')!r}: inference_schedule must be "
+                         f"{{\"kind\": one of {list(SCHEDULE_KINDS)}, \"note\": ...}}, got {entry!r}")
+    return kind
 
 
 def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=None,

@@ -25,10 +25,15 @@ class _SpecialProcrustes(torch.autograd.Function):
     @staticmethod
     def forward(ctx, A):
         A64 = A.double()
+        bad = ~torch.isfinite(A64).flatten(-2).all(-1)  # (B,) NaN weights, a diverged step
+        if bad.any():  # the SVD would raise: those rows give NaN rotations (misses) instead
+            A64 = torch.where(bad[..., None, None], torch.eye(3, dtype=A64.dtype,
+                                                             device=A64.device), A64)
         U, _, Vh = torch.linalg.svd(A64)
         d = torch.linalg.det(U @ Vh)
         U = torch.cat([U[..., :2], U[..., 2:] * d[..., None, None]], dim=-1)
         R = U @ Vh
+        R = torch.where(bad[..., None, None], torch.full_like(R, float("nan")), R)
         ctx.save_for_backward(R, R.transpose(-1, -2) @ A64)
         return R.to(A.dtype)
 

@@ -120,6 +120,7 @@ class Registrar(RegistrationMethod):
             source, model = source[None], model[None]
         check_cloud_pair(source, model, "Registrar")  # one model per source, before any start
         source, model = source[:, :self.n_source], model[:, :self.n_model]
+        _check_size(source, model)
         out = self._register(source, model, return_trajectory)
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
@@ -153,6 +154,23 @@ class Registrar(RegistrationMethod):
         if not return_trajectory:
             return poses[best]
         return poses[best], (out[1] @ turns)[:, best]
+
+
+#: Source x model point pairs per registration above which a call is refused: the networks hold
+#: several (B, N, M) matrices at once (distances, matches), so 2**26 pairs are GBs already.
+MAX_POINT_PAIRS = 2 ** 26
+
+
+def _check_size(source, model):
+    """``ValueError`` with the memory it would take when ``N x M`` exceeds
+    :data:`MAX_POINT_PAIRS` (a 100k-point scan against a full model asked for 40 GB)."""
+    B, N, M = source.shape[0], source.shape[1], model.shape[1]
+    if N * M > MAX_POINT_PAIRS:
+        gb = B * N * M * 4 / 1e9
+        raise ValueError(f"Registrar: {N} source x {M} model points: each (N, M) matrix of the "
+                         f"network takes {gb:.1f} GB (several are held at once); subsample the "
+                         "clouds or pass n_source= / n_model= (the checkpoint card's points, e.g. "
+                         "512 / 1024)")
 
 
 def _as_cloud(points, name, like):

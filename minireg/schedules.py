@@ -169,6 +169,10 @@ def cosine_schedule(T, s=0.008, max_beta=0.999):
     return NoiseSchedule(torch.cat([betas.new_zeros(1), betas]), name=f"cosine{T}")
 
 
+#: The schedule kinds by name (configs, cards and the CLI).
+SCHEDULE_KINDS = ("cosine", "linear")
+
+
 def make_schedule(name, T):
     """``"cosine"`` or ``"linear"`` by name (used by configs and the CLI); ``T`` an integer."""
     makers = {"cosine": cosine_schedule, "linear": linear_schedule}

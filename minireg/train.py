@@ -23,12 +23,12 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 from tqdm.auto import tqdm
 
-from .atomic import copy_atomic
+from .atomic import copy_atomic, exclusive_lock
 from .checkpoint import (
     check_kept_epochs,
     net_name,
     read_checkpoint,
-    read_pt,
+    read_run_state,
     save_run_state,
     unlogged_batches,
 )
@@ -260,7 +260,10 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     """
     owns_group = _init_dist()
     try:
-        return _train(config, dataset, out_dir, resume, device, progress, provenance)
+        if out_dir is None or _dist_info()[0]:  # rank 0 alone writes (and guards) the folder
+            return _train(config, dataset, out_dir, resume, device, progress, provenance)
+        with exclusive_lock(Path(out_dir) / ".train.lock", wait=False):  # a second run: refused
+            return _train(config, dataset, out_dir, resume, device, progress, provenance)
     finally:
         if owns_group:
             dist.destroy_process_group()
@@ -285,10 +288,8 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
     if problem:
         raise FileExistsError(problem)
     if resume and out_dir and (out_dir / "last.pt").exists():
-        state = read_pt(out_dir / "last.pt", device)  # weights_only: a hostile file is refused
+        state = read_run_state(out_dir / "last.pt", device)  # a hostile file is refused
         check_kept_epochs(out_dir, state)
-        net.load_state_dict(state["state_dict"])
-        opt.load_state_dict(state["optimizer"])
         start_epoch, log = state["epoch"], state["log"]
         start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
         saved_world = log.get("world_size", 1)
@@ -296,10 +297,13 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             raise ValueError(f"{out_dir / 'last.pt'} was saved inside epoch {start_epoch + 1} by "
                              f"{saved_world} process(es); resume it with {saved_world} (this run "
                              f"has {world}), or from an epoch's end")
-        noise_state = state.get("noise_rng")
-        _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
+        # settings and data first: another network's weights would fail in load_state_dict
         _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
         _check_same_data(log.get("provenance"), provenance, out_dir / "last.pt")
+        net.load_state_dict(state["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        noise_state = state.get("noise_rng")
+        _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
     elif config.init:
         load_init_weights(net, config.surrogate, config.init, device)
     if provenance is not None:
@@ -336,6 +340,11 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             batch = {k: v.to(device) for k, v in batch.items()}
             X_t, target = training_inputs(batch, config, schedule, gen)
             loss = _loss(net, wrapped, batch, X_t, target, config, share)  # Eq. 13
+            if not torch.isfinite(loss):
+                raise FloatingPointError(
+                    f"the loss became {loss.item()} at epoch {epoch + 1}, batch {i + 1}: training "
+                    f"diverged (lr {config.lr}; try a lower --lr); the last run state saved "
+                    "before it is kept" + (f" in {out_dir}" if out_dir else ""))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -131,3 +131,23 @@ def test_a_full_disk_leaves_no_partial_results_file(tmp_path, monkeypatch):
         write_bop_results(tmp_path / "m_tudl-test.csv", [row])
     monkeypatch.undo()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_bop_toolkit_reads_our_files_as_we_do(tmp_path):
+    """The BOP toolkit's own reader (``bop_toolkit_lib.inout``) on a CSV minireg writes: the same
+    rows and poses, and the file name it parses. Optional: the toolkit is not on PyPI; install it
+    from its repository (``pip install`` of the bop_toolkit source) to run this test."""
+    inout = pytest.importorskip("bop_toolkit_lib.inout",
+                                reason="the BOP toolkit (bop_toolkit_lib) is not installed")
+    samples = _samples()
+    result = evaluate({"GT": _ground_truth(samples)}, samples, progress=False, warmup=0)
+    path = write_bop_results(tmp_path / bop_filename("GT", "tudl"), bop_rows(result, "GT", samples))
+    theirs, ours = inout.load_bop_results(str(path)), read_bop_results(path)
+    assert len(theirs) == len(ours)
+    for a, b in zip(theirs, ours, strict=True):
+        assert (a["scene_id"], a["im_id"], a["obj_id"]) == (b["scene_id"], b["im_id"], b["obj_id"])
+        assert torch.allclose(torch.as_tensor(a["R"], dtype=torch.float64), b["R"], atol=1e-9)
+        assert torch.allclose(torch.as_tensor(a["t"], dtype=torch.float64).view(3), b["t"],
+                              atol=1e-6)
+    if hasattr(inout, "parse_result_filename"):  # where the toolkit has it
+        assert inout.parse_result_filename(str(path))["dataset"] == "tudl"

@@ -137,11 +137,12 @@ def test_eval_refine_adds_an_icp_row_per_learned_row(capsys):
 
 
 def test_bop_results_file_takes_one_method(tmp_path, capsys):
-    err = _rejected(["eval", "--bop-results", str(tmp_path / "missing" / "r.csv")], capsys)
+    missing = tmp_path / "missing" / "dcp_synth-test.csv"
+    err = _rejected(["eval", "--bop-results", str(missing)], capsys)
     assert "argument --bop-results: folder" in err and "does not exist" in err
     with pytest.raises(SystemExit, match="2 methods; give a folder"):
         main(["eval", "--limit", "1", "--no-baselines", "--quiet", "--methods", "DCP",
-              "Diff-DCP", "--bop-results", str(tmp_path / "r.csv")])
+              "Diff-DCP", "--bop-results", str(tmp_path / "both_synth-test.csv")])
     assert "evaluating" not in capsys.readouterr().out  # refused before any pair was registered
 
 
@@ -441,3 +442,44 @@ def test_eval_reports_skipped_targets_and_keeps_them_in_the_result(tmp_path, mon
     assert "fractions over the 3 pairs evaluated;" in captured.out
     assert EvalResult.from_json(out).skipped == {
         "bad_intrinsics": {"count": 1, "examples": ["test scene 1 image 9: cam_K has NaN"]}}
+
+
+@pytest.mark.parametrize("argv, flag, says", [
+    (["eval", "--bop-results", "res.csv"], "--bop-results", "only files named METHOD_DATASET-SPLIT"),
+    (["eval", "--out", "/proc/r.json"], "--out", "folder /proc is not writable"),
+    (["train", "--net-kwargs", '{"k": 40}', "--n-source", "32"], "--net-kwargs",
+     "k = 40 neighbours, more than the 32 points"),
+])
+def test_issue32_destinations_and_sizes_are_checked_before_any_work(argv, flag, says, capsys):
+    err = _rejected(argv, capsys)
+    assert f"argument {flag}: " in err and says in err
+
+
+def test_bop_results_at_an_existing_file_says_it_is_a_file(tmp_path, capsys):
+    existing = tmp_path / "results"
+    existing.write_text("x")
+    err = _rejected(["eval", "--bop-results", str(existing)], capsys)
+    assert f"folder {existing} is a file, not a folder" in err
+
+
+def test_the_top_level_help_is_plain_text(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "``" not in capsys.readouterr().out
+
+
+def test_init_from_another_network_is_refused_before_the_data_loads(tmp_path, capsys):
+    err = _rejected(["train", "--surrogate", "rpmnet", "--init", str(CHECKPOINT_DIR / "dcp.pt"),
+                     "--out", str(tmp_path / "run")], capsys)
+    assert "argument --init: init " in err and "holds dcp(" in err and "this run trains rpmnet" in err
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    err = _rejected(["train", "--init", str(bad), "--out", str(tmp_path / "run")], capsys)
+    assert "argument --init: init " in err and "cannot be read" in err
+
+
+def test_read_only_destinations_are_found_before_training(tmp_path, capsys):
+    err = _rejected(["train", "--out", "/proc/run"], capsys)
+    assert "argument --out: folder /proc is not writable" in err
+    err = _rejected(["train", "--export", "/proc/x.pt", "--out", str(tmp_path / "r")], capsys)
+    assert "argument --export: folder /proc is not writable" in err

@@ -271,3 +271,17 @@ def test_train_config_reads_older_stored_configs():
     config = train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
                                        "diffusion": {"T": 50}})
     assert (config.surrogate, config.mode, config.diffusion.T) == ("rpmnet", "plain", 50)
+
+
+@pytest.mark.parametrize("entry, says", [
+    ({"points": "abc"}, r"points must be an object"),
+    ({"points": {"n_source": -3}}, r"points.n_source must be an integer >= 1 or null, got -3"),
+    ({"inference_schedule": "linear"}, r"inference_schedule must be \{\"kind\": one of"),
+])
+def test_a_bad_card_entry_is_named(entry, says):
+    """Issue 32: a card with "points": "abc" raised AttributeError; a bare-string
+    inference_schedule was silently ignored."""
+    card = {"name": "mine", **entry}
+    with pytest.raises(ValueError, match=f"card 'mine': {says}"):
+        experiments.card_points(card)
+        experiments.card_inference_schedule(card)

@@ -330,3 +330,31 @@ def test_every_shipped_checkpoint_loads_is_small_and_has_a_full_card(path):
             "test_metrics"} <= set(card), sorted(card)
     assert card["train_config"]["diffusion"] == {**card["train_config"]["diffusion"],
                                                  "schedule": diffusion.schedule, "T": diffusion.T}
+
+
+def test_a_huge_scan_is_refused_with_the_memory_it_would_take():
+    """Issue 32: n_source=None on a 100k-point scan tried to allocate 40 GB."""
+    net = build_surrogate("dcp", **TINY_DCP)
+    registrar = Registrar(net, DiffusionConfig(), steps=1)
+    with pytest.raises(ValueError, match=r"100000 source x 1024 model points: each \(N, M\) matrix "
+                                         r"of the network takes 0\.4 GB .*n_source="):
+        registrar(torch.zeros(100_000, 3), torch.randn(1024, 3))
+    assert Registrar(net, DiffusionConfig(), steps=1, n_source=256)(
+        0.05 * torch.randn(100_000, 3), 0.05 * torch.randn(1024, 3)).shape == (4, 4)
+
+
+def test_nan_weights_give_misses_not_a_linalg_error():
+    """Issue 32: a checkpoint with NaN weights raised LinAlgError in the SVD during eval."""
+    from minireg.evaluate import evaluate
+
+    net = build_surrogate("dcp", **TINY_DCP)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.fill_(float("nan"))
+    model = torch.randn(64, 3) * 0.05
+    sample = {"source": model[:32], "model": model, "H0": torch.eye(4),
+              "source_centroid": torch.zeros(3)}
+    with pytest.warns(UserWarning, match="non-finite"):
+        result = evaluate({"nan": Registrar(net, DiffusionConfig(), steps=2)}, [sample],
+                          progress=False, warmup=0)
+    assert result.invalid == {"nan": 1} and result.errors["nan"]["re_deg"] == [None]

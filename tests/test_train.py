@@ -576,7 +576,7 @@ def test_a_kept_epoch_is_copied_atomically(tmp_path, monkeypatch):
     monkeypatch.setattr(atomic.shutil, "copyfile", half_copy)
     with pytest.raises(OSError, match=r"no space left on the device writing .*epoch001\.pt"):
         train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "log.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".train.lock", "last.pt", "log.json"]
 
 
 def test_resume_refuses_a_damaged_kept_epoch_naming_it(tmp_path):
@@ -591,3 +591,34 @@ def test_resume_refuses_a_damaged_kept_epoch_naming_it(tmp_path):
     kept.unlink()
     _, log = train(cfg3, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")
     assert log["epochs"][-1]["epoch"] == 3
+
+
+def test_a_second_training_into_the_same_folder_is_refused_at_once(tmp_path):
+    """Issue 32: two trainings into one --out shared last.pt's temporary and raced past the
+    folder check; the second now stops at once, naming the holder."""
+    from minireg.atomic import LockedError, exclusive_lock
+
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    held = exclusive_lock(tmp_path / ".train.lock")  # as a running `minireg train` holds it
+    refused = pytest.raises(LockedError, match=rf"{tmp_path} is in use by another process "
+                                               rf"\(pid {os.getpid()}")
+    with held, refused:
+        train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    assert not (tmp_path / "last.pt").exists()
+    train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")  # free again
+
+
+def test_a_diverging_run_stops_naming_the_epoch_and_batch(tmp_path):
+    """Issue 32: train --lr 1e6 crashed in the SVD with no word of the loss."""
+    cfg = TrainConfig(surrogate="dcp", epochs=3, batch_size=2, lr=1e6, net_kwargs=TINY_DCP)
+    with pytest.raises(FloatingPointError, match=r"the loss became nan at epoch \d+, batch \d+: "
+                                                 r"training diverged \(lr 1000000.0"):
+        train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+
+
+def test_a_resume_with_another_network_names_the_setting_before_loading_weights(tmp_path):
+    cfg = TrainConfig(surrogate="dcp", epochs=1, batch_size=4, net_kwargs=TINY_DCP)
+    train(cfg, _samples(8), out_dir=tmp_path, progress=False, device="cpu")
+    other = TrainConfig(surrogate="rpmnet", epochs=2, batch_size=4)
+    with pytest.raises(ValueError, match=r"trained with other .*surrogate: 'dcp', now 'rpmnet'"):
+        train(other, _samples(8), out_dir=tmp_path, resume=True, progress=False, device="cpu")

@@ -20,23 +20,18 @@ ray cast -> BOP files), whose dataclasses, samplers and writers are used togethe
 one per-image generator. The fixed benchmark built on it is :mod:`minireg.data.synthetic`.
 """
 
-import contextlib
 import shutil
 import warnings
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:
-    import fcntl
-except ImportError:  # not POSIX (Windows): one process at a time is the user's to ensure
-    fcntl = None
-
 import numpy as np
 import trimesh
 from scipy.spatial.distance import pdist
 from tqdm.auto import tqdm
 
+from ..atomic import exclusive_lock
 from ..lie import se3_from_rt
 from . import bop
 
@@ -458,22 +453,12 @@ def image_rng(seed, split, scene_id, im_id):
     return np.random.default_rng([seed, zlib.crc32(split.encode()), scene_id, im_id])
 
 
-@contextlib.contextmanager
 def split_lock(root, split):
-    """Hold ``root/.{split}.lock`` (an exclusive ``flock``) for the duration: one process renders
-    a split while another that wants it waits, then finds it complete. Without the lock, a
-    second process deleted the first one's half-written split (both write ``.{split}.partial``)
-    and the first then stamped an incomplete split as done. No-op where ``fcntl`` is missing."""
-    root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    with open(root / f".{split}.lock", "a") as handle:
-        if fcntl is not None:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            if fcntl is not None:
-                fcntl.flock(handle, fcntl.LOCK_UN)
+    """Hold ``root/.{split}.lock`` (:func:`~minireg.atomic.exclusive_lock`) for the duration: one
+    process renders a split while another that wants it waits, then finds it complete. Without
+    it, a second process deleted the first one's half-written split (both write
+    ``.{split}.partial``) and the first then stamped an incomplete split as done."""
+    return exclusive_lock(Path(root) / f".{split}.lock")
 
 
 def write_split(root, split, objects, n_scenes, n_images, seed=0, config=None, progress=False,

@@ -91,6 +91,9 @@ def knn(points, k):
     Returns:
         ``(B, N, k)`` int64 indices into ``N``, nearest first.
     """
+    if k > points.shape[-2]:
+        raise ValueError(f"knn: k = {k} neighbours asked of {points.shape[-2]} points; give the "
+                         f"network a smaller 'k' or the pairs more points")
     sq = (points * points).sum(-1)  # (B, N)
     dist2 = torch.baddbmm(sq.unsqueeze(-1) + sq.unsqueeze(-2), points, points.transpose(-1, -2),
                           alpha=-2.0)  # (B, N, N)
