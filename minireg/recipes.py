@@ -156,6 +156,14 @@ RECIPES = {r.name: r for r in (
         Stage("the same at a lower learning rate", 5, {**_FIRST_STEP, **_ONE_SIZE, "lr": 3e-4},
               keep="val"),
     ), export={"inference_schedule": "linear"}),
+    # Not shipped yet (Table 1's LM-O RPMNet rows): TUD-L's Diff-RPMNet stages on LM's objects in
+    # clutter, each kept epoch chosen on val; stage 1 probed on val after 2 epochs (0.03 at 5 deg
+    # on 80 val targets; docs/training-log.md).
+    Recipe("lmo/diff-rpmnet", "lmo-synth", {**_RPMNET, "mode": "diffusion"}, (
+        Stage("from scratch", 10, keep="val"),
+        Stage("the first reverse step drawn for half the pairs", 6, _FIRST_STEP, keep="val"),
+        Stage("the same at a lower learning rate", 4, {**_FIRST_STEP, "lr": 3e-4}, keep="val"),
+    ), export={"net_options": {"num_iter_reverse": 5}}),
 )}
 
 
@@ -231,7 +239,7 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
                   f"{config.epochs} epochs on {len(dataset)} pairs of {recipe.data} in {folder}",
                   file=sys.stderr)
             provenance = {"data": {"dataset": recipe.data, "split": "train",
-                                   "pairs": len(dataset)},
+                                   "pairs": len(dataset), "augment": True},
                           "points": dict(recipe.points), "command": command}
             train(config, dataset, out_dir=folder, resume=(folder / "last.pt").exists(),
                   device=device, progress=progress, provenance=provenance)

@@ -238,7 +238,7 @@ def test_ex03_accepts_from_scratch_and_rejects_wrong(capsys):
     def right_form(Ha, Hb, w):
         return lie.se3_interpolate(Hb @ lie.se3_inverse(Ha), w) @ Ha
 
-    def left_form(Ha, Hb, w):  # H_a Exp(w Log(H_a^-1 H_b)): the same geodesic
+    def left_form(Ha, Hb, w):  # H_a Exp(w Log(H_a^-1 H_b)): the same screw path
         return Ha @ lie.se3_exp(w[:, None] * lie.se3_log(lie.se3_inverse(Ha) @ Hb))
 
     assert ex03_diffusion.check_interpolate_between(right_form)

@@ -23,7 +23,7 @@ def _pair_eq56(source, H0, t, schedule, eps, gamma, left=True, weight="sqrt", ta
     return X_t, tgt
 
 
-def _pair_interpolate(source, H0, t, schedule, eps, gamma):  # Exp(w Log H0): the same geodesic
+def _pair_interpolate(source, H0, t, schedule, eps, gamma):  # Exp(w Log H0): the same screw path
     abar = schedule.alphas_cumprod[t].to(H0.dtype)[:, None]
     H_t = lie.se3_exp(gamma * (1 - abar).sqrt() * eps) @ lie.se3_interpolate(H0, abar[:, 0].sqrt())
     return lie.transform_points(H_t, source), H0 @ lie.se3_inverse(H_t)

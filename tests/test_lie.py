@@ -331,8 +331,8 @@ def test_interpolate_is_the_papers_formula(dtype, tol):
         assert max_err(per_sample[i], lie.se3_interpolate(H0[i], w[i].item())) <= tol
 
 
-def test_interpolate_preserves_the_geodesic():
-    """``F(w)`` lies on the geodesic: its Log is ``w`` times ``Log H0``."""
+def test_interpolate_stays_on_the_screw_path():
+    """``F(w)`` lies on the screw path Exp(w Log H0): its Log is ``w`` times ``Log H0``."""
     H0 = lie.se3_exp(sample_xi("general", 200, seed=18))
     for w in [0.25, 0.75]:
         torch.testing.assert_close(lie.se3_log(lie.se3_interpolate(H0, w)), w * lie.se3_log(H0))

@@ -1,6 +1,6 @@
 """Graders for notebook 03 (the SE(3) diffusion process, Eq. 5-6).
 
-* 3.1 :func:`check_interpolate_between`: the geodesic between two poses (Eq. 6 generalised).
+* 3.1 :func:`check_interpolate_between`: the screw path between two poses (Eq. 6 generalised).
 * 3.2 :func:`check_interpolated_angle`: the rotation angle left in ``F(sqrt(alpha_bar_t); H_0, I)``.
 """
 
@@ -14,7 +14,7 @@ from . import call_student, check_close, grader
 
 
 def _pose_pairs(seed, B=32):
-    """Pairs whose relative rotation stays below 0.9 pi, so the geodesic is unique."""
+    """Pairs whose relative rotation stays below 0.9 pi, so the path between them is unique."""
     g = torch.Generator().manual_seed(seed)
     Ha = lie.random_se3(B, trans_scale=0.3, generator=g, dtype=torch.float64)
     xi = torch.randn(B, 6, generator=g, dtype=torch.float64)
@@ -30,14 +30,14 @@ def _pose_pairs(seed, B=32):
 def check_interpolate_between(student_fn, label):
     """Grade ``student_fn(H_a (B, 4, 4), H_b (B, 4, 4), w (B,)) -> (B, 4, 4)``.
 
-    ``w = 0`` gives ``H_a``, ``w = 1`` gives ``H_b``, and the path in between is the geodesic.
+    ``w = 0`` gives ``H_a``, ``w = 1`` gives ``H_b``, and the path in between is the screw path ``Exp(w Log(H_b H_a^-1)) H_a``.
     """
     Ha, Hb, w = _pose_pairs(40)
     expected = lie.se3_interpolate(Hb @ lie.se3_inverse(Ha), w) @ Ha
     got = call_student(student_fn, Ha, Hb, w)
     check_close(f"{label} endpoints", got[:2], expected[:2],
                 "w = 0 must give H_a and w = 1 must give H_b", atol=1e-8, rtol=1e-6)
-    check_close(f"{label} geodesic", got, expected,
+    check_close(f"{label} screw path", got, expected,
                 "blend in the Lie algebra, and blend the transform that takes H_a to H_b (not "
                 "Log H_a and Log H_b separately: rotations do not commute)", atol=1e-8, rtol=1e-6)
 

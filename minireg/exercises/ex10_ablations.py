@@ -62,7 +62,7 @@ def check_step_fractions(student_fn, label):
     """Grade ``student_fn(schedule) -> s (T + 1,)``: ``H_t = Exp(s_t Log H_0)`` along Alg. 2.
 
     With a perfect surrogate and deterministic steps from ``H_T = I``, every pose stays on the
-    geodesic from the identity to ``H_0``; ``s_t`` is the fraction of the way covered at time
+    screw path ``Exp(s Log H_0)`` from the identity to ``H_0``; ``s_t`` is the fraction of the way covered at time
     ``t`` (``s_T = 0``, ``s_0 = 1``). The reference runs :func:`minireg.diffusion.reverse_step`.
     """
     cases = (("fresh 5-step cosine schedule", cosine_schedule(5)),
@@ -74,7 +74,7 @@ def check_step_fractions(student_fn, label):
         ref = _oracle_fractions(schedule)
         check_close(f"{label} {name}", got, ref,
                     "start from s_T = 0 and apply Eq. 12 with H_0 known: Log is linear along "
-                    "one geodesic, so each step mixes the two fractions with lambda_0 and "
+                    "one screw path, so each step mixes the two fractions with lambda_0 and "
                     "lambda_1; do not assume the pose starts on the forward chain's path",
                     atol=1e-9, rtol=1e-7)
     got = call_student(student_fn, cosine_schedule(5))
