@@ -97,8 +97,13 @@ def _rejected(argv, capsys):
     return err
 
 
-def test_real_dataset_without_root_says_how_to_get_it(capsys):
-    err = _rejected(["eval", "--dataset", "lm", "--no-baselines"], capsys)  # lm has no render
+def test_real_dataset_without_root_says_how_to_get_it(capsys, monkeypatch):
+    from dataclasses import replace
+
+    from minireg.data import datasets
+
+    monkeypatch.setitem(datasets.DATASETS, "lm", replace(datasets.DATASETS["lm"], render=None))
+    err = _rejected(["eval", "--dataset", "lm", "--no-baselines"], capsys)  # a dataset without render
     assert "argument --root:" in err and "download_bop.py --dataset lm" in err
 
 

@@ -129,14 +129,14 @@ def _elevation_deg(T):
     return np.rad2deg(np.arcsin(cam_in_model[2] / np.linalg.norm(cam_in_model)))
 
 
-@pytest.mark.parametrize("name", ["tudl", "lmo"])
+@pytest.mark.parametrize("name", ["tudl", "lm", "lmo"])
 def test_poses_follow_the_view_sphere(name):
     spec = bs.BOP_SYNTH[name]
     cam, layout = spec.config.camera, spec.config.layout
     view = layout.view
     rng = np.random.default_rng(0)
     radii = [0.1] * len(spec.obj_ids)
-    poses = [T for _ in range(200 if name == "tudl" else 50)
+    poses = [T for _ in range(50 if name == "lmo" else 200)
              for _, T in synth.sample_poses(rng, radii, cam, layout)]
     assert len(poses) >= 200
     elev = np.array([_elevation_deg(T) for T in poses])
@@ -198,6 +198,20 @@ def test_lmo_render_keeps_lm_ids_and_targets_only_lmo_objects(tmp_path, lm_model
     assert {g.obj_id for insts in scene.gt.values() for g in insts} <= {1, 2, 4, 5, 10}
     assert all(3 <= len(insts) <= 5 for insts in scene.gt.values())
     assert {t.obj_id for t in bop.read_targets(root / "test_targets_bop19.json")} <= {1, 5, 10}
+
+
+def test_lm_render_shows_one_lm_object_per_scene_with_lm_targets(tmp_path, lm_models):
+    """The LINEMOD block's render: scene k shows LM object k of LM_IDS alone, LM's camera."""
+    spec = replace(bs.tiny_spec("lm", n_images=2, camera_scale=0.5), obj_ids=(1, 5, 9),
+                   target_obj_ids=(1, 5, 9), targets_per_obj=1, val_size=(3, 2),
+                   test_size=(3, 2), train_size=(3, 2))
+    root = bs.ensure_bop_synth(spec, "test", progress=False, root=tmp_path)
+    paths = bop.BopPaths.from_root(root)
+    for scene_id, obj_id in zip((1, 2, 3), (1, 5, 9), strict=True):
+        scene = bop.read_scene(paths, "test", scene_id)
+        assert {g.obj_id for insts in scene.gt.values() for g in insts} == {obj_id}
+    assert {t.obj_id for t in bop.read_targets(root / "test_targets_bop19.json")} <= {1, 5, 9}
+    assert bop.read_camera_json(root)["K"][0, 0] == pytest.approx(572.4114 / 2)
 
 
 def test_occluders_appear_in_depth_without_gt_or_mask(tudl_render):

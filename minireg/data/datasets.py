@@ -101,7 +101,7 @@ DATASETS = {
     "synth": DatasetEntry("synth", "minireg-synth", None, "minireg-synth", ""),
     "tudl": DatasetEntry("tudl", "TUD-L", "train_real", "tudl", "tudl", objects=TUDL_OBJECTS,
                          diameters_mm=TUDL_DIAMETERS_MM),
-    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", None, "lmo", objects=LM_OBJECTS,
+    "lm": DatasetEntry("lm", "LINEMOD", "train_pbr", "lm", "lmo", objects=LM_OBJECTS,
                        diameters_mm=LM_DIAMETERS_MM),
     "lmo": DatasetEntry("lmo", "Occluded-LINEMOD", "train_pbr", "lmo", "lmo", objects=LM_OBJECTS,
                         diameters_mm=LM_DIAMETERS_MM),
