@@ -221,7 +221,8 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
     Stage ``k`` trains in ``out_dir/stage{k}`` (resumed if its ``last.pt`` is there) and, once
     done, writes ``kept.json`` (the weights kept and, for ``keep="val"``, every kept epoch's val
     score); a stage with ``kept.json`` is not run again. The kept weights of the last stage are
-    exported as ``out_dir/{checkpoint}.pt`` with its card (``recipe``, ``commit``, ``stages``).
+    exported as ``out_dir/{checkpoint}.pt`` with its card (``recipe``: its name, the commit at
+    export, and each stage as run, with the commit it began at).
     ``limit``: train on the first pairs only (a smoke run; the card says so).
     """
     recipe = get_recipe(name)
@@ -231,7 +232,11 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
     for k, stage in enumerate(recipe.stages, start=1):
         folder = out_dir / f"stage{k}"
         kept_file = folder / "kept.json"
+        begun = folder / "begun.json"  # the code a stage trained with: its first commit
         if not kept_file.exists():
+            if not begun.exists():
+                folder.mkdir(parents=True, exist_ok=True)
+                write_text_atomic(begun, json.dumps({"commit": _commit()}))
             config = recipe.config(k - 1, init=init, keep_epochs=stage.keep == "val",
                                    checkpoint_minutes=5.0)
             dataset = training_set(recipe, k - 1, limit)
@@ -252,8 +257,9 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
         kept = json.loads(kept_file.read_text())
         init = str(folder / kept["file"])
         run = read_checkpoint(Path(init))["run_state"]
+        began = json.loads(begun.read_text())["commit"] if begun.exists() else None
         stages.append({"stage": k, "note": stage.note, "changes": _plain(stage.changes),
-                       "epochs": stage.epochs, "kept": kept,
+                       "epochs": stage.epochs, "kept": kept, "begun_at_commit": began,
                        "wall_minutes": round(run["log"]["wall_s"] / 60, 2)})
     card_extra = {"recipe": {"name": name, "commit": _commit(), "stages": stages,
                              **({"limit": limit} if limit else {})}}
