@@ -379,7 +379,7 @@ def test_a_resume_on_other_data_is_refused_naming_each_flag_and_one_card_per_sta
 
 
 def test_export_never_replaces_a_checkpoint_without_force_and_a_folder_is_a_folder(
-        tmp_path, capsys, tiny_bop_seed3):
+        tmp_path, capsys, monkeypatch, tiny_bop_seed3):
     """Issue 32: `minireg export STATE tudl/diff-dcp` replaced the shipped checkpoint and its
     card; a bare name went into the package; a folder destination wrote a sibling file."""
     run = tmp_path / "myrun"
@@ -395,9 +395,7 @@ def test_export_never_replaces_a_checkpoint_without_force_and_a_folder_is_a_fold
     folder.mkdir()
     assert main(["export", str(run / "last.pt"), str(folder)]) == 0
     assert (folder / "myrun.pt").is_file() and (folder / "myrun.json").is_file()
-    import os
-
-    os.chdir(tmp_path)  # a bare name is a folder, here: tmp_path/tudl/diff-dcp-mine/myrun.pt
+    monkeypatch.chdir(tmp_path)  # a bare name is a folder, here: tmp_path/tudl/diff-dcp-mine/myrun.pt
     assert main(["export", str(run / "last.pt"), "tudl/diff-dcp-mine"]) == 0
     assert (tmp_path / "tudl" / "diff-dcp-mine" / "myrun.pt").is_file()
     assert not (CHECKPOINT_DIR / "tudl" / "diff-dcp-mine.pt").exists()
