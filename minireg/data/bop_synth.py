@@ -99,8 +99,9 @@ LMO_SYNTH = BopSynthSpec(
         occluders=Occluders(probability=0.3))))
 
 #: LINEMOD (the LM block of Table 1): one of LM's 14 objects per scene and image, LM's camera,
-#: 0.65-1.15 m, the upper view hemisphere (elevations 0..90 deg), any roll, occluders on 20% of
-#: the images (LM's targets are seldom hidden); targets visib >= 0.1 (BOP's rule), 30 per object.
+#: 0.6-1.35 m and elevations -10..90 deg (LM's test sequences share LM-O's set-up, whose targets
+#: lie at 0.69-1.32 m and 11-71 deg, 5-95%, -14..88 deg in all), any roll, occluders on 20% of the
+#: images (LM's targets are seldom hidden); targets visib >= 0.1 (BOP's rule), 30 per object.
 #: No training split of its own: as in the paper, LM's networks learn from LM's objects in clutter,
 #: the LM-O render's training split (its checkpoints serve both blocks).
 LM_SYNTH = BopSynthSpec(
@@ -108,7 +109,7 @@ LM_SYNTH = BopSynthSpec(
     train_size=(14, 2), val_size=(14, 40), test_size=(14, 40), seed=2029,
     config=SynthConfig(camera=LM_CAMERA, layout=SceneLayout(
         objects_per_image=(1, 1), min_target_visib=0.1,
-        view=ViewSphere(elevation_deg=(0.0, 90.0), distance_m=(0.65, 1.15)),
+        view=ViewSphere(elevation_deg=(-10.0, 90.0), distance_m=(0.6, 1.35)),
         occluders=Occluders(probability=0.2))))
 
 BOP_SYNTH = {"tudl": TUDL_SYNTH, "lm": LM_SYNTH, "lmo": LMO_SYNTH}
