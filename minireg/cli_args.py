@@ -16,8 +16,11 @@ import re
 import tempfile
 from pathlib import Path
 
-from .data.datasets import RENDERS
+from .data.datasets import DATASETS, RENDERS
 from .nets import SURROGATE_NAMES
+from .schedules import SCHEDULE_KINDS
+from .starts import STARTS
+from .train import MODES
 
 # ---- argparse value types: each raises ArgumentTypeError saying what is allowed ---------------
 
@@ -379,18 +382,18 @@ def build_parser():
     t = sub.add_parser("train", help="train a surrogate (Alg. 1); see minireg.train")
     t.add_argument("--surrogate", "--model", dest="surrogate", choices=SURROGATE_NAMES,
                    default="dcp", help="the network (--model: the same flag, as older cards spell it)")
-    t.add_argument("--mode", choices=["plain", "diffaug", "diffusion"], default="diffusion")
+    t.add_argument("--mode", choices=MODES, default="diffusion")
     t.add_argument("--data", default="synth",
                    help="'synth' (minireg-synth), 'tudl-synth' / 'lmo-synth' (renders of the "
                         "benchmarks' objects) or a real BOP dataset folder (with --dataset)")
-    t.add_argument("--dataset", choices=["tudl", "lm", "lmo"], default="tudl",
+    t.add_argument("--dataset", choices=[d for d in DATASETS if d != "synth"], default="tudl",
                    help="which BOP dataset --data points at (chooses the training split)")
     t.add_argument("--split", default=None, help="override the training split folder")
     t.add_argument("--epochs", type=positive_int, default=20)
     t.add_argument("--batch-size", type=positive_int, default=32)
     t.add_argument("--lr", type=positive_float, default=1e-3)
     t.add_argument("--seed", type=non_negative_int, default=0)
-    t.add_argument("--schedule", choices=["cosine", "linear"], default="cosine")
+    t.add_argument("--schedule", choices=SCHEDULE_KINDS, default="cosine")
     t.add_argument("--T", type=positive_int, default=200)
     t.add_argument("--gamma", type=positive_float, default=0.1)
     t.add_argument("--gamma-trans", type=non_negative_float, default=None)
@@ -443,7 +446,7 @@ def build_parser():
     t.set_defaults(check=functools.partial(_check_train, t))
 
     e = sub.add_parser("eval", help="evaluate shipped checkpoints and baselines (Table 1 layout)")
-    e.add_argument("--dataset", choices=["synth", "tudl", "lm", "lmo"], default="synth")
+    e.add_argument("--dataset", choices=list(DATASETS), default="synth")
     e.add_argument("--root", default=None, help="BOP dataset folder for tudl/lm/lmo")
     e.add_argument("--split", choices=["test", "val"], default="test",
                    help="the pairs to score: test (default), or the render's val split, where "
@@ -453,14 +456,14 @@ def build_parser():
                    metavar="ROW=PATH",
                    help="run this checkpoint, or a run state of minireg train (last.pt, "
                         "epochNNN.pt), as ROW instead of the shipped one; repeatable")
-    e.add_argument("--starts", type=int, choices=[1, 4, 12, 24], default=1,
+    e.add_argument("--starts", type=int, choices=STARTS, default=1,
                    help="registrations per pair for the learned rows, from the scan turned by a "
                         "rotation group; the best fit to the model is kept (default 1: the "
                         "paper's single start)")
     e.add_argument("--steps", type=positive_int, default=None,
                    help="reverse steps of the Diff- rows (default: each card's, the paper's 5); "
                         "choose it on --split val")
-    e.add_argument("--inference-schedule", choices=["cosine", "linear"], default=None,
+    e.add_argument("--inference-schedule", choices=SCHEDULE_KINDS, default=None,
                    help="kind of the Diff- rows' fresh inference schedule (default: each card's, "
                         "chosen on val; else the training kind); choose it on --split val")
     e.add_argument("--no-baselines", action="store_true")
@@ -491,7 +494,7 @@ def build_parser():
     x.add_argument("--net-options", type=json_object, default=None, metavar="JSON",
                    help="weightless network options to set in the checkpoint, chosen on val "
                         "after training, e.g. '{\"num_iter_reverse\": 5}' for RPMNet")
-    x.add_argument("--inference-schedule", choices=["cosine", "linear"], default=None,
+    x.add_argument("--inference-schedule", choices=SCHEDULE_KINDS, default=None,
                    help="record in the card the kind of inference schedule chosen on val "
                         "(minireg eval --split val --inference-schedule); default: the training "
                         "kind")
