@@ -12,13 +12,13 @@ by SVD); anything else (a zero matrix, a reflection, ``2 I``) is no rotation and
 
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from ..atomic import write_text_atomic
 from ..lie import se3_from_rt
 
 MM = 1e-3  # metres per millimetre
@@ -225,14 +225,12 @@ def write_json(path, obj):
     """Write JSON atomically (temp file + rename), with the BOP habit of one line per image."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     if isinstance(obj, dict):
         body = ",\n".join(f"  {json.dumps(str(k))}: {json.dumps(v)}" for k, v in obj.items())
         text = "{\n" + body + "\n}\n"
     else:
         text = "[\n" + ",\n".join(f"  {json.dumps(v)}" for v in obj) + "\n]\n"
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, text)  # a temporary per process: two writers never share one
 
 
 def write_depth(path, depth_raw):

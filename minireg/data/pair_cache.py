@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..atomic import write_atomically
 from ..frames import cam_T_m2c_to_H0
 from .pair_config import PairReport
 from .paths import data_dir
@@ -135,6 +136,9 @@ def _save_cache(path, arrays, report):
     on one temp file.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, report=np.array(json.dumps(asdict(report))), **arrays)
-    os.replace(tmp, path)
+
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: np.savez adds no .npz to its name
+            np.savez(f, report=np.array(json.dumps(asdict(report))), **arrays)
+
+    write_atomically(path, write)
