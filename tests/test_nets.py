@@ -11,6 +11,7 @@ from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_p
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import DCP, RPMNet, build_surrogate
 from minireg.nets import common as nets_common
+from minireg.nets.attention import attend
 from minireg.nets.common import (
     _running_max,
     check_cloud,
@@ -22,7 +23,6 @@ from minireg.nets.common import (
     ppf_histograms,
     weighted_procrustes,
 )
-from minireg.nets.dcp import attend
 from minireg.nets.sinkhorn import sinkhorn_match
 
 NETS = ["dcp", "rpmnet"]

@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from minireg.lie import transform_points
+from minireg.nets.attention import Transformer
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
     HIST_BINS,
@@ -54,7 +55,6 @@ from minireg.nets.common import (
     ppf_histograms,
     weighted_procrustes,
 )
-from minireg.nets.dcp import Transformer
 from minireg.nets.sinkhorn import sinkhorn_match
 
 FEATURES = ("ppf+xyz", "ppf", "hist+xyz")

@@ -25,7 +25,7 @@ from torch import nn
 
 from minireg.lie import random_se3, transform_points
 from minireg.nets import build_surrogate
-from minireg.nets.dcp import attend
+from minireg.nets.attention import attend
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_nets.json"
 PAPER_SIZES = {
