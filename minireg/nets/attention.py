@@ -68,3 +68,10 @@ class Transformer(nn.Module):
         y = y + attend(self.dec_cross, n1(y), memory)
         y = y + self.dec_ff(n2(y))
         return n_out(y)
+
+    def cross_update(self, x, y, y_memory, y_self_attended):
+        """DCP-v2's residual update in both directions, ``(x + phi(x | y), y + phi(y | x))``, for
+        ``x (B, N, d)`` and ``y (B, M, d)`` whose ``encode`` (``y_memory``) and ``decode_self``
+        (``y_self_attended``) are cached (the model cloud's, once per object)."""
+        return (x + self.decode_cross(self.decode_self(x), y_memory),
+                y + self.decode_cross(y_self_attended, self.encode(x)))

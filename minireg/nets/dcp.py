@@ -258,8 +258,7 @@ class DCP(Surrogate):
         tf = self.transformer
         src = self.dgcnn(source * cache.scale, idx, ppf)  # (B, N, d)
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
-        src_emb = src + tf.decode_cross(tf.decode_self(src), cache.memory)
-        mod_emb = cache.features + tf.decode_cross(cache.self_attended, tf.encode(src))
+        src_emb, mod_emb = tf.cross_update(src, cache.features, cache.memory, cache.self_attended)
         # (B, N, M); the 1/sqrt(d) goes on the smaller factor
         logits = (src_emb / math.sqrt(src.shape[-1])) @ mod_emb.transpose(-1, -2)
         if not return_matches:

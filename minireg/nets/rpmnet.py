@@ -349,10 +349,8 @@ class RPMNet(Surrogate):
         feats = self.features(scaled, moved_offsets, graph.ppf, graph.hist)  # (B, N, F)
         model_feats = model_features.features
         if self.context is not None:  # DCP-v2's residual update, in both directions
-            tf, cache = self.context, model_features
-            feats, model_feats = (feats + tf.decode_cross(tf.decode_self(feats), cache.memory),
-                                  model_feats + tf.decode_cross(cache.self_attended,
-                                                                tf.encode(feats)))
+            feats, model_feats = self.context.cross_update(
+                feats, model_feats, model_features.memory, model_features.self_attended)
             model_feats = F.normalize(model_feats, dim=-1)
         feats = F.normalize(feats, dim=-1)
         beta, alpha = self.annealing(self.annealing.pool(scaled, 0), model_features.pool)
