@@ -1,4 +1,5 @@
-"""Draw the course's pipeline figure (after the paper's Fig. 1) into docs/img/pipeline.png.
+"""Draw the course's pipeline figure into docs/img/pipeline.png (boxes of the method; the paper's
+Fig. 1 is its graphical model, drawn by scripts/draw_graphical_model.py).
 
 Usage: `python scripts/draw_pipeline.py [--out PATH]`; matplotlib only, no data needed, ~1 s.
 The toy 2-D object above each stage is an illustration, not a result.
