@@ -62,18 +62,9 @@ def cmd_train(args):
     from .train import TrainConfig, train
 
     if args.export:  # load the card writer now: a run that spans a code edit (hours, resumed
-        from . import experiments  # noqa: F401  across sessions) exports with the code it began with
-    net_kwargs = args.net_kwargs or {}
-    diffusion = DiffusionConfig(schedule=args.schedule, T=args.T, gamma=args.gamma,
-                                gamma_trans=args.gamma_trans, gamma_rot=args.gamma_rot,
-                                inference_steps=args.inference_steps)
-    config = TrainConfig(surrogate=args.surrogate, mode=args.mode, epochs=args.epochs,
-                         batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                         diffusion=diffusion, net_kwargs=net_kwargs, max_minutes=args.max_minutes,
-                         share_models=args.share_models,
-                         checkpoint_minutes=args.checkpoint_minutes, keep_epochs=args.keep_epochs,
-                         match_weight=args.match_weight,
-                         first_step_fraction=args.first_step_fraction, init=args.init)
+        from . import checkpoint  # noqa: F401  across sessions) exports with the code it began with
+    diffusion = _from_args(DiffusionConfig, args)
+    config = _from_args(TrainConfig, args, diffusion=diffusion, net_kwargs=args.net_kwargs or {})
     render = args.data in RENDERS
     dataset = RENDERS[args.data] if render else args.dataset
     split = args.split or "train"
@@ -107,6 +98,15 @@ def cmd_train(args):
         export_checkpoint(path, net, log, **log.get("provenance", provenance))
         print(f"wrote {path} and its card {path.with_suffix('.json').name}")
     return 0
+
+
+def _from_args(cls, args, **given):
+    """A config dataclass from the flags named as its fields (the rest keep their defaults):
+    one place for the flag -> field copy, not a hand list of 17 fields."""
+    from dataclasses import fields
+
+    values = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
+    return cls(**{**values, **given})
 
 
 def _cmd_recipe(args):
