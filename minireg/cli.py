@@ -6,6 +6,7 @@ any data is built or any network trained: a bad value ends in one ``usage ... er
 --flag: ...`` line (exit code 2), never in a traceback.
 """
 
+import errno
 import json
 import os
 import shlex
@@ -257,7 +258,12 @@ def main(argv=None):
     args.argv = argv  # the command line a card records
     if hasattr(args, "check"):  # flags that need each other or the file system
         args.check(args)
-    return COMMANDS[args.command](args)
+    try:
+        return COMMANDS[args.command](args)
+    except OSError as e:  # a full disk mid-run: one line (minireg.atomic left no partial file)
+        if e.errno != errno.ENOSPC:
+            raise
+        raise SystemExit(f"minireg {args.command}: error: {e.strerror}") from None
 
 
 if __name__ == "__main__":

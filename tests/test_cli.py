@@ -486,3 +486,15 @@ def test_read_only_destinations_are_found_before_training(tmp_path, capsys):
     assert "argument --out: folder /proc is not writable" in err
     err = _rejected(["train", "--export", "/proc/x.pt", "--out", str(tmp_path / "r")], capsys)
     assert "argument --export: folder /proc is not writable" in err
+
+
+def test_a_full_disk_during_a_command_ends_in_one_line(monkeypatch, capsys):
+    """Issue 32: a save on a full disk ended in a traceback from torch's zip writer."""
+    from minireg import cli
+
+    def full(args):
+        raise OSError(28, "no space left on the device writing runs/x/last.pt (nothing written)")
+
+    monkeypatch.setitem(cli.COMMANDS, "synth", full)
+    err = _rejected(["synth"], capsys)
+    assert "minireg synth: error: no space left on the device writing runs/x/last.pt" in err
