@@ -263,7 +263,8 @@ def main(argv=None):
     except OSError as e:  # a full disk mid-run: one line (minireg.atomic left no partial file)
         if e.errno != errno.ENOSPC:
             raise
-        raise SystemExit(f"minireg {args.command}: error: {e.strerror}") from None
+        where = f": {e.filename}" if e.filename else ""
+        raise SystemExit(f"minireg {args.command}: error: {e.strerror}{where}") from None
 
 
 if __name__ == "__main__":
