@@ -243,9 +243,11 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
             print(f"recipe {name}, stage {k}/{len(recipe.stages)} ({stage.note}): "
                   f"{config.epochs} epochs on {len(dataset)} pairs of {recipe.data} in {folder}",
                   file=sys.stderr)
-            provenance = {"data": {"dataset": recipe.data, "split": "train",
-                                   "pairs": len(dataset), "augment": True},
-                          "points": dict(recipe.points), "command": command}
+            data = {"dataset": recipe.data, "split": "train", "pairs": len(dataset),
+                    "augment": True}  # pairs as listed per epoch (repeated objects counted)
+            if recipe.repeats(k - 1):
+                data["repeat_objects"] = {str(o): n for o, n in recipe.repeats(k - 1).items()}
+            provenance = {"data": data, "points": dict(recipe.points), "command": command}
             train(config, dataset, out_dir=folder, resume=(folder / "last.pt").exists(),
                   device=device, progress=progress, provenance=provenance)
             kept = {"file": "last.pt"}
