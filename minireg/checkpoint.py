@@ -106,16 +106,28 @@ def read_checkpoint(path, device="cpu"):
         state = read_pt(path, device)  # weights_only: a file that would run code is refused
     except ValueError as e:
         raise ValueError(f"checkpoint {e}") from None
-    version = state.get("format_version", 1) if isinstance(state, dict) else 1
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise ValueError(f"{path} has format_version {version!r}: written by a newer minireg than "
-                         f"this one (which reads up to {FORMAT_VERSION}); upgrade minireg")
+    _check_version(state, path)
     if is_run_state(state):
         state = _from_run_state(state, path)
     problem = _checkpoint_problem(state)
     if problem:
         raise ValueError(f"{path} is not a minireg checkpoint: {problem}")
     return state
+
+
+def _check_version(state, path):
+    """``ValueError`` unless ``state`` (any loaded object) was written by this minireg's format
+    or an earlier one (no ``format_version``: version 1)."""
+    version = state.get("format_version", 1) if isinstance(state, dict) else 1
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ValueError(f"{path} has format_version {version!r}: written by a newer minireg than "
+                         f"this one (which reads up to {FORMAT_VERSION}); upgrade minireg")
+
+
+def _missing_run_state_keys(state):
+    """The :data:`RUN_STATE_KEYS` that ``state`` lacks (all of them for a non-dict)."""
+    keys = state if isinstance(state, dict) else {}
+    return [k for k in RUN_STATE_KEYS if k not in keys]
 
 
 def is_run_state(state):
@@ -126,7 +138,7 @@ def is_run_state(state):
 def _from_run_state(state, path):
     """A run state as the keys :func:`save_checkpoint` writes, plus ``"run_state"``: its
     ``file``, ``epoch`` and ``batch`` (complete epochs, then batches of the next) and ``log``."""
-    if missing := [k for k in RUN_STATE_KEYS if k not in state]:
+    if missing := _missing_run_state_keys(state):
         raise ValueError(f"{path} is a training run state missing {missing}: it cannot be read "
                          "as a checkpoint")
     log = state["log"]
@@ -249,13 +261,10 @@ def read_run_state(path, device="cpu"):
     """The run state dict in ``path`` (:func:`read_pt`); ``ValueError`` naming the file if it is
     not one (a checkpoint, another object, keys missing) or was written by a newer minireg."""
     state = read_pt(path, device)
-    keys = state if isinstance(state, dict) else {}
-    if missing := [k for k in RUN_STATE_KEYS if k not in keys]:
+    if missing := _missing_run_state_keys(state):
         raise ValueError(f"{path} is not a complete training run state ({type(state).__name__}): "
                          f"missing {missing}")
-    if state.get("format_version", 1) > FORMAT_VERSION:
-        raise ValueError(f"{path} has format_version {state['format_version']}: written by a "
-                         "newer minireg than this one; upgrade minireg")
+    _check_version(state, path)
     return state
 
 

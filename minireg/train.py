@@ -11,6 +11,7 @@ Runs on one process, or on several under ``torchrun`` with DistributedDataParall
 gloo on CPUs) and a :class:`~torch.utils.data.distributed.DistributedSampler`.
 """
 
+import math
 import os
 import platform
 import time
@@ -340,17 +341,18 @@ def _train(config, dataset, out_dir, resume, device, progress, provenance):
             batch = {k: v.to(device) for k, v in batch.items()}
             X_t, target = training_inputs(batch, config, schedule, gen)
             loss = _loss(net, wrapped, batch, X_t, target, config, share)  # Eq. 13
-            if not torch.isfinite(loss):
+            value = loss.item()  # one device sync per batch, for the check, the sum and the bar
+            if not math.isfinite(value):
                 raise FloatingPointError(
-                    f"the loss became {loss.item()} at epoch {epoch + 1}, batch {i + 1}: training "
+                    f"the loss became {value} at epoch {epoch + 1}, batch {i + 1}: training "
                     f"diverged (lr {config.lr}; try a lower --lr); the last run state saved "
                     "before it is kept" + (f" in {out_dir}" if out_dir else ""))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total += loss.item() * len(X_t)
+            total += value * len(X_t)
             count += len(X_t)
-            bar.set_postfix(loss=f"{loss.item():.4f}",
+            bar.set_postfix(loss=f"{value:.4f}",
                             pairs_per_s=f"{count / (time.perf_counter() - t0):.1f}")
             if _time_is_up(config, t_start, world, device):
                 stop = True

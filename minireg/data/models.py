@@ -55,19 +55,19 @@ def bop_models_dir(dataset, models_dir=None):
     if dataset not in MODELS_OF:
         raise ValueError(f"unknown BOP dataset {dataset!r}; choose one of {sorted(MODELS_OF)}")
     ds = MODELS_OF[dataset]
-    given = models_dir is not None or bool(os.environ.get(ENV_VAR))  # used as given, never fetched
+    may_fetch = False  # a folder given by argument or variable is used as given
     if models_dir is not None:
         tried, origin = _candidates(models_dir, ds), "models_dir argument"
     elif os.environ.get(ENV_VAR):
         tried, origin = _candidates(os.environ[ENV_VAR], ds), f"${ENV_VAR}"
     else:
         tried = [data_dir() / ds / "models", data_dir() / "bop" / ds / "models"]
-        origin = f"data_dir() (${ENV_VAR} not set)"
+        origin, may_fetch = f"data_dir() (${ENV_VAR} not set)", True
     for path in tried:
         if (path / "models_info.json").is_file():
             return path
     fetched = None
-    if not given:
+    if may_fetch:
         try:
             return fetch_bop_models(ds)
         except DownloadError as e:
