@@ -16,10 +16,10 @@ from minireg.data.download import (
     FLAT_TEMPLATE,
     HF_TEMPLATE,
     PLANS,
-    DownloadError,
     download_bop,
     download_bop_models,
 )
+from minireg.data.fetch import DownloadError
 
 
 def main(argv=None):

@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 
 from .atomic import write_atomically
-from .data.bop import MM
+from .data.bop_format import MM
 from .frames import H0_to_cam_T_m2c
-from .lie import is_rotation
+from .lie_checks import is_rotation
 
 HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
@@ -60,7 +60,7 @@ def write_method_results(paths, result, samples):
 
     Args:
         paths: ``{method: Path}``; every method must be in ``result``.
-        result: an :class:`~minireg.evaluate.EvalResult` of ``samples``.
+        result: an :class:`~minireg.results.EvalResult` of ``samples``.
         samples: the sample dicts ``result`` ran on, in order.
     Returns:
         ``paths``, once every file is written.
@@ -71,7 +71,7 @@ def write_method_results(paths, result, samples):
 
 
 def bop_rows(result, method, samples):
-    """The BOP rows of ``method`` in an :class:`~minireg.evaluate.EvalResult` of ``samples``.
+    """The BOP rows of ``method`` in an :class:`~minireg.results.EvalResult` of ``samples``.
 
     Estimates that are not finite rotations are left out (BOP scores a missing estimate as a miss).
     """

@@ -25,15 +25,15 @@ import json
 import os
 import pickle
 import platform
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
-from torch.torch_version import TorchVersion
 
 from .atomic import write_atomically, write_text_atomic
 from .diffusion import DiffusionConfig
 from .geometry import check_count
+from .inference_config import InferenceConfig
 from .nets import build_surrogate
 
 #: The shipped checkpoints: ``NAME.pt`` and its card ``NAME.json``, by dataset in sub-folders.
@@ -52,9 +52,8 @@ def read_pt(path, device="cpu"):
         ValueError: naming ``path`` and what is wrong: empty or truncated, not a file of tensors
             and plain data (random bytes, text, or pickled objects such as code), unreadable.
     """
-    try:  # TorchVersion is the str subclass that run states before 2026-12 logged as torch's version
-        with torch.serialization.safe_globals([TorchVersion]):
-            return torch.load(path, map_location=device, weights_only=True)
+    try:
+        return torch.load(path, map_location=device, weights_only=True)
     except EOFError:
         raise ValueError(f"{path} cannot be read: the file is empty or truncated") from None
     except pickle.UnpicklingError:  # torch's message suggests weights_only=False: never here
@@ -239,17 +238,17 @@ def load_checkpoint(name_or_path, expect=None, device="cpu"):
 
 # ---- run states ---------------------------------------------------------------------------------
 
-def save_run_state(out_dir, net, opt, epoch, batch, log, noise_rng=None, logged=0):
+def save_run_state(out_dir, net, opt, epoch, batch, log, noise_rng=None):
     """``last.pt``: after ``epoch`` complete epochs and ``batch`` batches of the next one, with
     the diffusion noise generator's state (a resumed run draws what the uninterrupted one would;
     each epoch's order is drawn from ``(seed, epoch)``, so ``batch`` batches can be skipped).
-    ``logged``: how many of those ``batch`` batches the log's entries already count (all of them
-    after a stop, which logs its part of the epoch; none, or those before a resume, after a
-    periodic save)."""
+    ``log`` counts every one of those batches (a periodic save adds an entry for its part of the
+    epoch), and ``log.json`` beside it is the same log."""
     out_dir.mkdir(parents=True, exist_ok=True)
     save_pt({"format_version": FORMAT_VERSION, "state_dict": net.state_dict(),
-             "optimizer": opt.state_dict(), "epoch": epoch, "batch": batch, "logged_batches": logged, "noise_rng": noise_rng, "log": log,
-             "net": net_name(log["config"]), "net_config": net.config()}, out_dir / "last.pt")
+             "optimizer": opt.state_dict(), "epoch": epoch, "batch": batch,
+             "noise_rng": noise_rng, "log": log, "net": net_name(log["config"]),
+             "net_config": net.config()}, out_dir / "last.pt")
     write_text_atomic(out_dir / "log.json", json.dumps(log, indent=1))
 
 
@@ -281,23 +280,9 @@ def check_kept_epochs(out_dir, state):
                              f"resume") from None
 
 
-def unlogged_batches(state):
-    """How many of a run state's ``batch`` batches (of the epoch in progress) no log entry counts:
-    those after the last entry of a periodic save, when the process was then killed. States
-    written before ``logged_batches`` was kept: a stop's save counted all of its batches (its last
-    entry is an incomplete one for the same epoch), a periodic save none."""
-    batches, log = state.get("batch", 0), state["log"]
-    if "logged_batches" in state:
-        return batches - state["logged_batches"]
-    last = log["epochs"][-1] if log["epochs"] else None
-    stopped = last and last["epoch"] == state["epoch"] + 1 and not last["complete"]
-    return 0 if stopped else batches
-
-
 def net_name(config_dict):
-    """The surrogate's name in a stored ``TrainConfig`` dict (runs before the field was called
-    ``surrogate`` stored it as ``model``)."""
-    return config_dict["surrogate"] if "surrogate" in config_dict else config_dict["model"]
+    """The surrogate's name in a stored ``TrainConfig`` dict."""
+    return config_dict["surrogate"]
 
 
 # ---- cards and export ---------------------------------------------------------------------------
@@ -332,17 +317,22 @@ def checkpoint_card(name, net, log, data, points, machine, command):
 
 def export_checkpoint(path, net, log, data, points, command, extra=None):
     """Save a shipped-style checkpoint at ``path`` (a :class:`~pathlib.Path` ending ``.pt``) with
-    its :func:`checkpoint_card` (updated with ``extra``) next to it; returns the card."""
+    its :func:`checkpoint_card` (updated with ``extra``) next to it; returns the card.
+
+    The card's ``inference`` holds the settings it trained with
+    (:meth:`~minireg.inference_config.InferenceConfig.from_training`) unless ``extra`` has one."""
     machine = (f"{platform.machine()}, {os.cpu_count()} cores, {log['threads']} torch threads, "
                f"{log.get('device', 'cpu')}, torch {log['torch']}")
     card = checkpoint_card(path.stem, net, log, data, points, machine, command)
-    card.update(extra or {})
     config = log["config"]
-    save_checkpoint(path, net, net_name(config), DiffusionConfig(**config["diffusion"]), card)
+    diffusion = DiffusionConfig(**config["diffusion"])
+    card["inference"] = InferenceConfig.from_training(card, diffusion).to_card()
+    card.update(extra or {})
+    save_checkpoint(path, net, net_name(config), diffusion, card)
     return card
 
 
-def export_run_state(run_state, path, provenance=None, net_options=None, inference_schedule=None):
+def export_run_state(run_state, path, provenance=None, net_options=None, inference=None):
     """Save a training run state (``last.pt``, or an ``epochNNN.pt`` kept by ``--keep-epochs``) as
     a shipped-style checkpoint at ``path`` (``.pt``) with its card; returns the card.
 
@@ -352,20 +342,17 @@ def export_run_state(run_state, path, provenance=None, net_options=None, inferen
     ``minireg train`` records in the log; pass them for a run trained without it.
     ``net_options``: weightless options set in the exported network
     (:meth:`~minireg.nets.base.Surrogate.with_options`, e.g. ``{"num_iter_reverse": 5}`` chosen
-    on val); the card lists them as ``net_options``. ``inference_schedule``: the kind of the
-    Diff- row's fresh inference schedule chosen on val (``"cosine"``, ``"linear"``), recorded as
-    the card's ``inference_schedule`` (:func:`~minireg.experiments.card_inference_schedule`).
+    on val); the card lists them as ``net_options``. ``inference``: fields of the card's
+    :class:`~minireg.inference_config.InferenceConfig` chosen on val, e.g. ``{"schedule":
+    "linear"}``, over the settings it trained with.
 
     Raises:
         ValueError: naming the file, if it is not a run state, if neither the run's log nor
             ``provenance`` says what it was trained on, if an option is not weightless, or if
-            ``inference_schedule`` is not a schedule kind.
+            an ``inference`` value is bad.
+        TypeError: an ``inference`` key that is not a field of InferenceConfig.
     """
     net, diffusion, card = load_checkpoint(run_state)
-    if inference_schedule is not None:  # an unknown kind raises here, before anything is written
-        replace(diffusion, schedule=inference_schedule).inference_schedule()
-    if net_options:
-        net = net.with_options(**net_options)
     if "run_state" not in card:
         raise ValueError(f"{run_state} is a checkpoint, not a training run state (the last.pt or "
                          "epochNNN.pt of a minireg train --out folder)")
@@ -376,16 +363,14 @@ def export_run_state(run_state, path, provenance=None, net_options=None, inferen
         raise ValueError(f"{run_state}: the run's log does not record its data and command (a run "
                          "begun before minireg recorded them); pass provenance={'data': ..., "
                          "'points': ..., 'command': ...} to minireg.checkpoint.export_run_state")
-    extra = {"exported_from": {"file": str(run_state), "epoch": state["epoch"],
+    trained = {"mode": log["config"]["mode"], "points": provenance.get("points")}
+    settings = InferenceConfig.from_training(trained, diffusion).replace(**(inference or {}))
+    if net_options:  # an option that is not weightless raises here, before anything is written
+        net = net.with_options(**net_options)
+    note = f"{sorted(inference)} set at export (minireg export), chosen on val" if inference else None
+    extra = {"inference": settings.to_card(note),
+             "exported_from": {"file": str(run_state), "epoch": state["epoch"],
                                "batch": state["batch"]}}
     if net_options:
         extra["net_options"] = dict(net_options)
-    if inference_schedule is not None:
-        extra["inference_schedule"] = {"kind": inference_schedule,
-                                       "note": "set at export (minireg export "
-                                               "--inference-schedule), chosen on val"}
-    unlogged = unlogged_batches(state)  # a periodic mid-epoch save's batches after the log
-    if unlogged:
-        done = sum(e["pairs"] for e in log["epochs"])
-        extra["pairs_seen"] = done + unlogged * log["config"]["batch_size"] * log.get("world_size", 1)
     return export_checkpoint(Path(path), net, log, **provenance, extra=extra)

@@ -1,6 +1,7 @@
 """The ``minireg`` command line: ``train``, ``eval``, ``export`` and ``synth``.
 
-Only this module and :mod:`minireg.cli_args` (the flags, their types and checks) deal with flags;
+Only this module, :mod:`minireg.cli_args` (the flags and their types) and
+:mod:`minireg.cli_checks` (their checks) deal with flags;
 everything a command does is a library call a notebook can make too. Every flag is checked before
 any data is built or any network trained: a bad value ends in one ``usage ... error: argument
 --flag: ...`` line (exit code 2), never in a traceback.
@@ -14,7 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_args import build_parser, export_path
+from .cli_args import build_parser
+from .cli_checks import export_path
 from .data.datasets import RENDERS
 
 # ---- commands ---------------------------------------------------------------------------------
@@ -24,9 +26,9 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
     BOP folder ``root`` (the value of ``flag``), or from the dataset's render when ``root`` is None.
 
     Exits with one line when the BOP files are unreadable, or when every pair was skipped (after
-    printing the :class:`~minireg.data.pairs.PairReport` that says why, to stderr).
+    printing the :class:`~minireg.data.pair_config.PairReport` that says why, to stderr).
     """
-    from .data.bop import BopFormatError
+    from .data.bop_format import BopFormatError
     from .data.datasets import get_dataset
 
     entry = get_dataset(dataset)
@@ -140,8 +142,9 @@ def cmd_export(args):
 
     path = export_path(args.dest, Path(args.run_state).resolve().parent.name)
     try:
+        inference = {"schedule": args.inference_schedule} if args.inference_schedule else None
         card = export_run_state(args.run_state, path, net_options=args.net_options,
-                                inference_schedule=args.inference_schedule)
+                                inference=inference)
     except ValueError as e:
         raise SystemExit(f"minireg export: error: {e}") from None
     src = card["exported_from"]
@@ -150,14 +153,15 @@ def cmd_export(args):
     if args.net_options:
         print(f"with net options {json.dumps(args.net_options)} (net_config; card: net_options)")
     if args.inference_schedule:
-        print(f"with a {args.inference_schedule} inference schedule (card: inference_schedule)")
+        print(f"with a {args.inference_schedule} inference schedule (card: inference.schedule)")
     return 0
 
 
 def cmd_eval(args):
     from .data.datasets import get_dataset
-    from .evaluate import evaluate, table
+    from .evaluate import evaluate
     from .experiments import paired_lines, table1_methods, update_cards
+    from .tables import table
 
     entry = get_dataset(args.dataset)
     samples, pairs = _samples(args.dataset, args.root, args.split, args.limit)

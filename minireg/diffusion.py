@@ -201,8 +201,8 @@ def reverse_step(surrogate_pred, H_t, t, schedule, deterministic=True, generator
     return se3_exp(twist)
 
 
-def register(surrogate, source, model, schedule, steps=None, return_trajectory=False,
-             options=None, surrogate_kwargs=None, model_features=None):
+def register(surrogate, source, model, schedule, return_trajectory=False, options=None,
+             surrogate_kwargs=None, model_features=None):
     """Register ``source`` to ``model`` by the reverse process from the identity (Alg. 2).
 
     Args:
@@ -214,8 +214,8 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
         source: ``(B, N, 3)`` centred source clouds (metres).
         model: ``(B, M, 3)`` model clouds (metres).
         schedule: the *inference* schedule (the reference code builds a fresh 5-step cosine
-            schedule, :meth:`DiffusionConfig.inference_schedule`).
-        steps: if given and smaller than ``schedule.T``, runs on ``schedule.respace(steps)``.
+            schedule, :meth:`DiffusionConfig.inference_schedule`); to run fewer steps of a
+            longer one, pass ``schedule.respace(steps)``.
         return_trajectory: also return ``(steps + 1, B, 4, 4)``, ``H_T`` (identity) first.
         options: a :class:`ReverseOptions` (deterministic or sampled, its generator and noise
             scale, autograd); default ``ReverseOptions()``: the deterministic mean, no autograd.
@@ -231,8 +231,6 @@ def register(surrogate, source, model, schedule, steps=None, return_trajectory=F
     options = ReverseOptions() if options is None else options
     if not isinstance(options, ReverseOptions):
         raise TypeError(f"register: 'options' must be a ReverseOptions, got {type(options).__name__}")
-    if steps is not None:
-        schedule = schedule.respace(steps)
     scale = None if options.deterministic else _noise_scale(options.gamma)  # once, not per step
     with torch.enable_grad() if options.enable_grad else torch.inference_mode():
         H = torch.eye(4, dtype=source.dtype, device=source.device).expand(source.shape[0], 4, 4)

@@ -3,9 +3,9 @@
 ``evaluate(methods, samples)`` runs every method on every sample, one pair at a time (or, with
 ``batch_size``, stacks of pairs for methods that take them), times each call with
 ``time.perf_counter`` and stores per-instance errors (:func:`minireg.metrics.pose_errors`)
-in an :class:`~minireg.results.EvalResult`. :func:`~minireg.tables.table` renders results in the
-paper's Table 1 layout; both are re-exported here, so ``from minireg.evaluate import EvalResult,
-evaluate, table`` keeps working.
+in an :class:`~minireg.results.EvalResult` (import it from :mod:`minireg.results`);
+:func:`~minireg.tables.table` (in :mod:`minireg.tables`) renders results in the paper's Table 1
+layout.
 
 This is the one loop behind ``minireg eval`` and the notebooks.
 """
@@ -19,10 +19,9 @@ from tqdm.auto import tqdm
 
 from .methods import RegistrationMethod
 from .metrics import pose_errors
-from .results import ERROR_FIELDS, META_FIELDS, TE_FIELDS, EvalResult, _json_value, _scalar
-from .tables import table
+from .results import ERROR_FIELDS, META_FIELDS, EvalResult, json_value, to_scalar
 
-__all__ = ["ERROR_FIELDS", "META_FIELDS", "TE_FIELDS", "EvalResult", "evaluate", "table"]
+__all__ = ["evaluate"]
 
 
 def _sync(device):
@@ -103,7 +102,7 @@ def evaluate(methods: Mapping[str, RegistrationMethod], samples: Sequence[dict],
     if not samples:
         raise ValueError("evaluate: no samples")
     device = torch.device(device) if device is not None else None
-    instances = [{k: _scalar(s.get(k)) for k in META_FIELDS} for s in samples]
+    instances = [{k: to_scalar(s.get(k)) for k in META_FIELDS} for s in samples]
     result = EvalResult(instances=instances, name=name)
     if batch_size < 1:
         raise ValueError(f"evaluate: batch_size must be >= 1, got {batch_size}")
@@ -150,7 +149,7 @@ def _record(rows, poses, mname, i, sample, H, ms):
     err = pose_errors(H, sample)
     for k in (k for k in ERROR_FIELDS if k != "time_ms"):
         v = getattr(err, k)
-        rows[k].append(None if v is None else _json_value(_scalar(v)))
+        rows[k].append(None if v is None else json_value(to_scalar(v)))
     rows["time_ms"].append(ms)
     poses.append(H.reshape(-1).tolist())
     return bool(err.valid)

@@ -13,11 +13,10 @@ from dataclasses import replace
 import numpy as np
 from tqdm.auto import tqdm
 
-from .checkpoint import checkpoint_path, load_checkpoint
+from .checkpoint import checkpoint_path
 from .evaluate import evaluate
 from .inference import Registrar
 from .nets import surrogate_class
-from .schedules import SCHEDULE_KINDS
 
 #: Shipped checkpoints, by the row names of the paper's Table 1.
 SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNet": "diff-rpmnet"}
@@ -25,51 +24,20 @@ SHIPPED = {"DCP": "dcp", "Diff-DCP": "diff-dcp", "RPMNet": "rpmnet", "Diff-RPMNe
 
 # ---- Table 1 and Table 2: which registrars run ------------------------------------------------
 
-def card_points(card):
-    """``{"n_source", "n_model"}`` a checkpoint is evaluated with: its card's ``inference_points``
-    (chosen on the validation render) if it has them, else the points it was trained with (for a
-    training run state, those its log's provenance records: what its export's card would say)."""
-    provenance = card.get("run_state", {}).get("log", {}).get("provenance") or {}
-    key = next((k for k in ("inference_points", "points") if card.get(k)), None)
-    pts = card[key] if key else provenance.get("points") or {}
-    if not isinstance(pts, dict):  # a card's content: a bad value, as every card problem here
-        raise ValueError(f"card {card.get('name', '')!r}: {key or 'points'} must be an object "  # noqa: TRY004
-                         f"{{\"n_source\": N, \"n_model\": M}}, got {pts!r}")
-    points = {"n_source": pts.get("n_source"), "n_model": pts.get("n_model")}
-    for name, n in points.items():
-        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise ValueError(f"card {card.get('name', '')!r}: {key}.{name} must be an integer "
-                             f">= 1 or null, got {n!r}")
-    return points
-
-
-def card_inference_schedule(card):
-    """The kind of inference schedule a card chose on val (its ``inference_schedule``'s
-    ``kind``), or ``None``: the training kind, as the reference code runs it. ``ValueError``
-    for an entry that is not ``{"kind": "cosine" | "linear", ...}`` (a bare string, say)."""
-    entry = card.get("inference_schedule")
-    if entry is None:
-        return None
-    kind = entry.get("kind") if isinstance(entry, dict) else None
-    if kind not in SCHEDULE_KINDS:
-        raise ValueError(f"card {card.get('name', '')!r}: inference_schedule must be "
-                         f"{{\"kind\": one of {list(SCHEDULE_KINDS)}, \"note\": ...}}, got {entry!r}")
-    return kind
-
-
 def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=None,
                     inference_schedule=None):
     """Methods for the shipped checkpoints present, keyed by Table 1 row name.
 
-    ``Diff-*`` rows run the reverse process with the card's inference steps (5 by default);
-    plain rows make one network call. Each uses the points of :func:`card_points`. Missing
-    checkpoints are skipped and listed in the returned ``missing`` list.
+    Each row runs with the settings its card stores (:meth:`Registrar.from_checkpoint
+    <minireg.inference.Registrar.from_checkpoint>`): ``Diff-*`` rows the reverse process (the
+    paper's 5 steps), plain rows one network call. Missing checkpoints are skipped and listed in
+    the returned ``missing`` list.
 
     Args:
         steps: reverse steps of the ``Diff-*`` rows instead of their cards' (an integer >= 1);
             the plain rows still make one call.
         inference_schedule: the kind of the ``Diff-*`` rows' inference schedule (``"cosine"``,
-            ``"linear"``) instead of their cards' (:func:`card_inference_schedule`).
+            ``"linear"``) instead of their cards'.
         folder: the dataset's checkpoint folder under :data:`~minireg.checkpoint.CHECKPOINT_DIR` (a
             :class:`~minireg.data.datasets.DatasetEntry`'s ``checkpoints``; ``""``: minireg-synth).
         starts: registrations per pair, best fit kept (:class:`~minireg.inference.Registrar`).
@@ -94,16 +62,18 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
         elif not checkpoint_path(ckpt).exists():
             missing.append(row)
             continue
-        net, diffusion, card = load_checkpoint(ckpt)
+        overrides = {"starts": starts}
+        if row.startswith("Diff-"):
+            overrides.update({"steps": steps} if steps else {})
+            overrides.update({"schedule": inference_schedule} if inference_schedule else {})
+        else:  # one call, whatever a run state's mode says (DiffAug trains as diffusion)
+            overrides.update(steps=1, schedule=None)
+        method = Registrar.from_checkpoint(ckpt, **overrides)
         network = surrogate_class(stem.removeprefix("diff-"))
-        if not isinstance(net, network):
-            raise TypeError(f"checkpoints: {ckpt} holds {type(net).__name__} weights, not the "
-                             f"{row} row's {network.__name__}")
-        diff = row.startswith("Diff-")
-        n = (steps or diffusion.inference_steps) if diff else 1
-        kind = (inference_schedule or card_inference_schedule(card)) if diff else None
-        methods[row] = Registrar(net, diffusion, steps=n, starts=starts, inference_schedule=kind,
-                                 **card_points(card))
+        if not isinstance(method.net, network):
+            raise TypeError(f"checkpoints: {ckpt} holds {type(method.net).__name__} weights, not "
+                             f"the {row} row's {network.__name__}")
+        methods[row] = method
     return methods, missing
 
 
@@ -196,9 +166,7 @@ def retrained_methods(block, seed=0):
                 f"Table 2 block {block!r}, row {row!r}: no checkpoint {ckpt!r} under "
                 f"{checkpoint_path(ckpt).parent}; tests/benchmarks/bench_ablation.py --help gives the command "
                 "that trains it")
-        net, diffusion, card = load_checkpoint(ckpt)
-        methods[row] = Registrar(net, diffusion, diffusion.inference_steps, seed=seed,
-                                 **card_points(card))
+        methods[row] = Registrar.from_checkpoint(ckpt, seed=seed)
     return methods
 
 
@@ -218,27 +186,24 @@ def ablation_methods(model="dcp", block="top", seed=0):
             raise ValueError(f"block {block!r} retrains Diff-DCP only (as the paper does), "
                              f"not {model!r}")
         return retrained_methods(block, seed)
-    diff_net, diffusion, card = load_checkpoint(f"diff-{model}")
-    kw = {**card_points(card), "seed": seed}
-    steps = diffusion.inference_steps
+    diff = Registrar.from_checkpoint(f"diff-{model}", seed=seed)
+    net, diffusion, config = diff.net, diff.diffusion, diff.config  # the card's settings
+
+    def run(**overrides):
+        return Registrar(net, diffusion, config, **overrides)
+
     if block == "top":
-        plain_net, plain_diffusion, plain_card = load_checkpoint(model)
-        return {label: Registrar(plain_net, plain_diffusion, 1, **card_points(plain_card)),
-                f"{label}+DiffAug": Registrar(diff_net, diffusion, 1, **kw),
-                f"{label}+DiffAug+Rev.": Registrar(diff_net, diffusion, steps, **kw)}
+        return {label: Registrar.from_checkpoint(model),
+                f"{label}+DiffAug": run(steps=1), f"{label}+DiffAug+Rev.": diff}
     if block == "inference":
-        return {"Random infer.": Registrar(diff_net, diffusion, steps, deterministic=False, **kw),
-                "Deterministic infer.": Registrar(diff_net, diffusion, steps, **kw)}
+        return {"Random infer.": run(deterministic=False), "Deterministic infer.": diff}
     if block == "steps":
-        return {f"{n} step{'s' * (n > 1)}": Registrar(diff_net, diffusion, n, **kw)
-                for n in range(1, steps + 1)}
+        return {f"{n} step{'s' * (n > 1)}": run(steps=n) for n in range(1, config.steps + 1)}
     if block == "schedule":
-        return {f"{s.capitalize()} schedule": Registrar(diff_net, diffusion, steps,
-                                                        inference_schedule=s, **kw)
-                for s in ("linear", "cosine")}
+        return {f"{s.capitalize()} schedule": run(schedule=s) for s in ("linear", "cosine")}
     if block == "inner":
-        return {f"{label} inner x{k}": Registrar(diff_net, diffusion, steps,
-                                                 surrogate_kwargs={"num_iter": k}, **kw)
+        return {f"{label} inner x{k}": Registrar(net, diffusion, config,
+                                                 surrogate_kwargs={"num_iter": k})
                 for k in (1, 2, 3, 5)}
     raise ValueError(f"unknown block {block!r}: choose top, inference, steps, schedule, inner, "
                      f"{' or '.join(RETRAINED)}")
@@ -268,7 +233,7 @@ def update_cards(result, dataset, n_pairs, folder="", rows=None):
     """Write each shipped checkpoint's test metrics from ``result`` into its JSON card.
 
     Args:
-        result: an :class:`~minireg.evaluate.EvalResult` with Table 1 row names.
+        result: an :class:`~minireg.results.EvalResult` with Table 1 row names.
         dataset: the test set, in words.
         n_pairs: how many test pairs ran.
         folder: the dataset's checkpoint folder (see :func:`shipped_methods`).

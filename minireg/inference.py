@@ -4,14 +4,15 @@ A :class:`Registrar` is a :class:`~minireg.methods.RegistrationMethod` (``method
 T_model_from_source``, single pairs or stacks), the interface the classical baselines share.
 """
 
-import numbers
 from dataclasses import replace
 
 import torch
 
+from .checkpoint import load_checkpoint
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
-from .geometry import check_cloud_pair, check_count
+from .geometry import check_cloud_pair
+from .inference_config import InferenceConfig
 from .lie import transform_points
 from .methods import RegistrationMethod
 from .nets.base import Surrogate
@@ -30,79 +31,76 @@ class Registrar(RegistrationMethod):
         net: a surrogate network (``minireg.nets``).
         diffusion: its :class:`~minireg.diffusion.DiffusionConfig`; the inference schedule is a
             fresh ``steps``-step schedule of the same kind (as the reference code builds it; the
-            paper does not say), unless ``inference_schedule`` names another.
-        steps: reverse steps, an integer >= 1 (1 = a single network call from the identity).
-        deterministic: Eq. 12's mean (True) or Eq. 9's sample.
-        n_source, n_model: if given (integers >= 1), the first ``n`` points of each cloud are used
-            (the points a network was trained with; stored clouds are already random draws).
+            paper does not say), unless the config's ``schedule`` names another.
+        config: an :class:`~minireg.inference_config.InferenceConfig` (default: its defaults, the
+            paper's 5 deterministic steps from one start at all points).
         surrogate_kwargs: passed to every network call; by default the network's
             ``reverse_kwargs(steps)`` (:class:`~minireg.nets.base.Surrogate`).
-        model_cache_size: how many encoded model clouds to keep between calls (0: none). The
-            model of a known object is the same cloud for every scan of it, so its encoding
-            (``net.encode_model``: graph, normals, point-pair features, attention memory) is
-            computed once per object, as a deployed pose estimator would. A cached encoding is
-            reused only for a cloud with equal values and while the network's weights have the
-            values they had (compared with a kept copy); results are identical.
-        starts: registrations per pair, from the scan turned by each of
-            :func:`~minireg.starts.start_rotations` (1: the paper's single start; 4, 12 or 24);
-            the pose whose moved scan fits the model best (:func:`~minireg.starts.fit_error`) is
-            kept. Not in the paper; see :mod:`minireg.starts`.
-        fit_truncation: the cap (metres) of that fit error.
-        inference_schedule: ``None`` (the training kind, ``diffusion.schedule``) or the kind of
-            the fresh ``steps``-step schedule, ``"cosine"`` or ``"linear"``: an inference setting
-            of the reverse process, chosen on val (a card's ``inference_schedule``).
+        **overrides: fields of ``config`` to change, by name (``Registrar(net, steps=1)``).
+
+    The model of a known object is the same cloud for every scan of it, so its encoding
+    (``net.encode_model``: graph, normals, point-pair features, attention memory) is computed once
+    per object and kept (``model_cache_size``), as a deployed pose estimator would. A cached
+    encoding is reused only for a cloud with equal values and while the network's weights are
+    unchanged (their version counters; :meth:`clear_cache` after a change those do not see). With ``starts`` > 1 the
+    scan is registered from each start and the pose whose moved scan fits the model best
+    (:func:`~minireg.starts.fit_error`) is kept; not in the paper, see :mod:`minireg.starts`.
     """
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
 
-    def __init__(self, net, diffusion=None, steps=5, deterministic=True, seed=0, n_source=None,
-                 n_model=None, surrogate_kwargs=None, model_cache_size=8, starts=1,
-                 fit_truncation=0.02, inference_schedule=None):
-        check_count(steps, "steps")
-        self.start_rotations = start_rotations(starts)  # checks 'starts'
-        fit_error(torch.zeros(1, 1, 3), torch.zeros(1, 1, 3), fit_truncation)  # checks the cap
-        self.starts, self.fit_truncation = starts, float(fit_truncation)
-        if isinstance(model_cache_size, bool) or not isinstance(model_cache_size, numbers.Integral) \
-                or model_cache_size < 0:
-            raise ValueError(f"'model_cache_size' must be an integer >= 0, got {model_cache_size!r}")
-        for name, n in (("n_source", n_source), ("n_model", n_model)):
-            if n is not None:
-                check_count(n, name)
+    def __init__(self, net, diffusion=None, config=None, *, surrogate_kwargs=None, **overrides):
+        if config is not None and not isinstance(config, InferenceConfig):
+            raise TypeError(f"Registrar: 'config' must be an InferenceConfig, got "
+                            f"{type(config).__name__} {config!r} (steps are a keyword: "
+                            "Registrar(net, diffusion, steps=5))")
+        self.config = (config or InferenceConfig()).replace(**overrides)
         self.net = net.eval()
         self.surrogate_kwargs = surrogate_kwargs
-        self.n_source, self.n_model = n_source, n_model
         self.diffusion = diffusion or DiffusionConfig()
-        self.steps = steps
-        self.deterministic = deterministic
-        self.generator = torch.Generator().manual_seed(seed)
-        self.inference_schedule = inference_schedule
-        kind = self.diffusion if inference_schedule is None else \
-            replace(self.diffusion, schedule=inference_schedule)
-        self.schedule = kind.inference_schedule(steps)  # unknown kinds raise ValueError
-        self.model_cache_size = model_cache_size
-        self._model_caches = CloudCache(model_cache_size)
+        self.start_rotations = start_rotations(self.config.starts)
+        self.generator = torch.Generator().manual_seed(self.config.seed)
+        kind = self.config.schedule
+        trained = self.diffusion if kind is None else replace(self.diffusion, schedule=kind)
+        self.schedule = trained.inference_schedule(self.config.steps)
+        self._model_caches = CloudCache(self.config.model_cache_size)
         self._weights_seen, self._generation = None, 0  # see _weights_generation
+
+    @classmethod
+    def from_checkpoint(cls, name_or_path, device="cpu", surrogate_kwargs=None, **overrides):
+        """The registrar of a checkpoint (a shipped name such as ``"tudl/diff-dcp"``, a path, or a
+        training run state) with the settings its card stores
+        (:meth:`~minireg.inference_config.InferenceConfig.from_card`), fields overridden by name
+        (``starts=4``). Its card is kept as ``card``."""
+        net, diffusion, card = load_checkpoint(name_or_path, device=device)
+        config = InferenceConfig.from_card(card, diffusion)
+        registrar = cls(net, diffusion, config.replace(**overrides),
+                        surrogate_kwargs=surrogate_kwargs)
+        registrar.card = card
+        return registrar
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""
-        if not (self.model_cache_size and isinstance(self.net, Surrogate)):
+        if not (self.config.model_cache_size and isinstance(self.net, Surrogate)):
             return None  # register() encodes it itself
         return self._model_caches.get(model, self._encode, version=self._weights_generation())
 
+    def clear_cache(self):
+        """Forget the encoded model clouds: needed after a change of ``net``'s weights that their
+        version counters do not see (a fused optimiser step, a write through ``.data``); every
+        other change (an optimiser step, ``load_state_dict``, an in-place write, another network
+        assigned to ``self.net``) the cache notices itself."""
+        self._model_caches = CloudCache(self.config.model_cache_size)
+
     def _weights_generation(self):
-        """A number that changes whenever ``net``'s weights (parameters and buffers) differ from
-        those of the last call: compared by value with a kept copy, so that every way of changing
-        them counts (an optimiser step, fused or not, ``load_state_dict``, a write through
-        ``.data``, another network assigned to ``self.net``). About 0.5 ms per call for the shipped
-        nets on a 2-core CPU, under 1% of a registration."""
-        with torch.inference_mode():
-            weights = [t.detach() for t in self.net.state_dict(keep_vars=True).values()]
-            same = self._weights_seen is not None and len(weights) == len(self._weights_seen) and \
-                all(a.shape == b.shape and a.dtype == b.dtype and a.device == b.device
-                    and torch.equal(a, b) for a, b in zip(weights, self._weights_seen, strict=True))
-            if not same:
-                self._weights_seen = [t.clone() for t in weights]
-                self._generation += 1
+        """A number that changes whenever ``net`` or the version counter of one of its tensors
+        (parameters and buffers) differs from the last call's: free to compute, unlike a copy of
+        the weights. See :meth:`clear_cache` for the changes it cannot see."""
+        state = self.net.state_dict(keep_vars=True)
+        seen = (id(self.net), tuple((id(t), t._version) for t in state.values()))
+        if seen != self._weights_seen:
+            self._weights_seen = seen
+            self._generation += 1
         return self._generation
 
     def _encode(self, model):
@@ -119,7 +117,7 @@ class Registrar(RegistrationMethod):
         if single:
             source, model = source[None], model[None]
         check_cloud_pair(source, model, "Registrar")  # one model per source, before any start
-        source, model = source[:, :self.n_source], model[:, :self.n_model]
+        source, model = source[:, :self.config.n_source], model[:, :self.config.n_model]
         _check_size(source, model)
         out = self._register(source, model, return_trajectory)
         if return_trajectory:
@@ -128,13 +126,13 @@ class Registrar(RegistrationMethod):
 
     def _register(self, source, model, return_trajectory):
         """Alg. 2 for ``(B, N, 3)`` / ``(B, M, 3)``, from each start: ``H (B, 4, 4)`` [, trajectory]."""
-        options = ReverseOptions(self.deterministic, self.generator, self.diffusion)
+        options = ReverseOptions(self.config.deterministic, self.generator, self.diffusion)
         features = self.encoded_model(model)
-        if self.starts == 1:
+        if self.config.starts == 1:
             return register(self.net, source, model, self.schedule,
                             return_trajectory=return_trajectory, options=options,
                             surrogate_kwargs=self.surrogate_kwargs, model_features=features)
-        B, K = source.shape[0], self.starts
+        B, K = source.shape[0], self.config.starts
         turn = torch.eye(4, dtype=source.dtype, device=source.device).repeat(K, 1, 1)
         turn[:, :3, :3] = self.start_rotations.to(source)
         pair = torch.arange(B, device=source.device).repeat_interleave(K)  # (B K,) pair of each try
@@ -149,7 +147,8 @@ class Registrar(RegistrationMethod):
                        model_features=None if features is None else features.select(pair))
         H = out[0] if return_trajectory else out
         poses = H @ turns  # H_k R_k: poses of the unturned scan
-        error = fit_error(transform_points(poses, source[pair]), model[pair], self.fit_truncation)
+        error = fit_error(transform_points(poses, source[pair]), model[pair],
+                          self.config.fit_truncation)
         best = pair.view(B, K)[:, 0] * K + error.view(B, K).argmin(dim=1)  # (B,) index of the kept try
         if not return_trajectory:
             return poses[best]

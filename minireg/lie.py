@@ -1,7 +1,9 @@
 """Batched, differentiable maps on SO(3) and SE(3).
 
 One file on purpose, though over ~300 lines: the course reads it as one piece, the SO(3) maps
-then the SE(3) maps built on them, each a closed form with no hand-written Jacobian.
+then the SE(3) maps built on them, each a closed form with no hand-written Jacobian. Checking that
+a matrix is a rotation or a transform lives in :mod:`minireg.lie_checks`, drawing random ones in
+:mod:`minireg.lie_sampling`.
 
 Conventions (stated once, tested in ``tests/test_lie.py``):
 
@@ -17,7 +19,8 @@ Conventions (stated once, tested in ``tests/test_lie.py``):
 Every map has a closed form with small-angle (and, for Log, near-pi) branches chosen so that values
 *and gradients* are finite everywhere: ``theta = 0`` exactly, ``theta = pi`` exactly and everything
 in between. ``so3_log`` goes through a unit quaternion picked by Shepperd's method, which stays
-accurate near pi where the ``arccos`` of the trace used by many codes loses half its digits.
+accurate near pi where the ``arccos`` of the trace used by many codes loses half its digits
+(written once, :func:`_quat_rows`, for both logarithms and :func:`rotmat_to_quat`).
 No Python loops and no batched 3x3 matmuls in the hot paths: each entry is written out. The hot
 paths also keep Python numbers out of tensor arithmetic: each one is converted to the tensor's dtype
 on every op (extra dispatches, which weigh most at batch 1, the reverse process). Constants are
@@ -61,7 +64,9 @@ def _poly(x, *coeffs):
     return out
 
 
-def _check_trailing(x, name, shape, fn):
+def check_trailing(x, name, shape, fn):
+    """Raise unless ``x`` is a tensor whose trailing dimensions are ``shape``; the messages name
+    the function ``fn`` and its argument ``name``."""
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{fn}: argument '{name}' must be a torch.Tensor, got {type(x).__name__}")
     if tuple(x.shape[len(x.shape) - len(shape):]) != shape or x.dim() < len(shape):
@@ -98,7 +103,7 @@ def so3_hat(phi):
     Returns:
         ``(..., 3, 3)``.
     """
-    _check_trailing(phi, "phi", (3,), "so3_hat")
+    check_trailing(phi, "phi", (3,), "so3_hat")
     x, y, z = phi.unbind(-1)
     o = torch.zeros_like(x)
     return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*phi.shape[:-1], 3, 3)
@@ -106,7 +111,7 @@ def so3_hat(phi):
 
 def so3_vee(Phi):
     """Inverse of :func:`so3_hat`; reads the antisymmetric part of ``(..., 3, 3)`` -> ``(..., 3)``."""
-    _check_trailing(Phi, "Phi", (3, 3), "so3_vee")
+    check_trailing(Phi, "Phi", (3, 3), "so3_vee")
     return 0.5 * torch.stack(
         [Phi[..., 2, 1] - Phi[..., 1, 2], Phi[..., 0, 2] - Phi[..., 2, 0],
          Phi[..., 1, 0] - Phi[..., 0, 1]], dim=-1)
@@ -150,7 +155,7 @@ def so3_exp(phi):
     Returns:
         ``(..., 3, 3)`` rotation matrices.
     """
-    _check_trailing(phi, "phi", (3,), "so3_exp")
+    check_trailing(phi, "phi", (3,), "so3_exp")
     if phi.dtype in _HALF:
         return so3_exp(phi.float()).to(phi.dtype)
     R, _, _ = _exp_rows(*_soa(phi, 3))
@@ -158,37 +163,24 @@ def so3_exp(phi):
 
 
 def rotmat_to_quat(R):
-    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method). ``(..., 3, 3) -> (..., 4)``."""
-    _check_trailing(R, "R", (3, 3), "rotmat_to_quat")
+    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` (Shepperd's method). ``(..., 3, 3) -> (..., 4)``.
+
+    The quaternion of :func:`_quat_rows` (the logarithms' Shepperd pivot), normalised.
+    """
+    check_trailing(R, "R", (3, 3), "rotmat_to_quat")
     if R.dtype in _HALF:
         return rotmat_to_quat(R.float()).to(R.dtype)
-    r = R.reshape(*R.shape[:-2], 9)
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r.unbind(-1)
-    tr = m00 + m11 + m22
-    eps = 1e-8 if R.dtype == torch.float64 else 1e-6
-    # Four candidates, each accurate when its pivot (4 w^2, 4 x^2, 4 y^2, 4 z^2) is the largest.
-    pivots = torch.stack([1 + tr, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
-    s = 2 * torch.sqrt(pivots.clamp(min=eps))  # s = 4 * (pivot component)
-    sw, sx, sy, sz = s.unbind(-1)
-    cands = torch.stack([
-        torch.stack([sw / 4, (m21 - m12) / sw, (m02 - m20) / sw, (m10 - m01) / sw], -1),
-        torch.stack([(m21 - m12) / sx, sx / 4, (m01 + m10) / sx, (m02 + m20) / sx], -1),
-        torch.stack([(m02 - m20) / sy, (m01 + m10) / sy, sy / 4, (m12 + m21) / sy], -1),
-        torch.stack([(m10 - m01) / sz, (m02 + m20) / sz, (m12 + m21) / sz, sz / 4], -1),
-    ], -2)  # (..., 4 candidates, 4 components)
-    best = pivots.argmax(-1, keepdim=True)
-    q = torch.gather(cands, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
-    q = torch.where(q[..., :1] < 0, -q, q)
+    q = torch.stack(_quat_rows(*_soa(R, 9)), -1).reshape(*R.shape[:-2], 4)
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
 
 
-def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
-    """Entries of ``phi = Log(R)`` plus ``factor = |phi| / |v|`` and ``w`` of an unnormalised
-    quaternion ``(w, v)`` of ``R``.
+def _quat_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
+    """Entries ``(w, x, y, z)`` of an unnormalised quaternion of ``R`` with ``w >= 0``: Shepperd's
+    method, the one copy (:func:`rotmat_to_quat` and the logarithms).
 
-    Shepperd: the row of the largest pivot of the symmetric matrix below is ``4 q_i q`` with
-    ``|q_i| >= 1/2``, so it is well conditioned. It is not normalised: only ``atan2`` and ratios of
-    its entries are used, which do not depend on its scale.
+    The row of the largest pivot of the symmetric matrix below is ``4 q_i q`` with
+    ``|q_i| >= 1/2``, so it is well conditioned. It is not normalised: the logarithms use only
+    ``atan2`` and ratios of its entries, which do not depend on its scale.
     """
     dt, one, zero = m00.dtype, _c(1.0, m00), _c(0.0, m00)
     d0, d1, d2 = m21 - m12, m02 - m20, m10 - m01  # 4 w (x, y, z)
@@ -206,6 +198,14 @@ def _log_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
     vx = sign * (fw * d0 + fx * p1 + fy * s01 + fz * s02)
     vy = sign * (fw * d1 + fx * s01 + fy * p2 + fz * s12)
     vz = sign * (fw * d2 + fx * s02 + fy * s12 + fz * p3)
+    return w, vx, vy, vz
+
+
+def _log_rows(*m):
+    """Entries of ``phi = Log(R)`` plus ``factor = |phi| / |v|`` and ``w`` of the unnormalised
+    quaternion ``(w, v)`` of ``R`` (:func:`_quat_rows`); ``m``: the nine entries of ``R``."""
+    w, vx, vy, vz = _quat_rows(*m)
+    dt, one = w.dtype, _c(1.0, w)
     # phi = 2 atan2(|v|, w) v / |v|; for |v| / |q| < 5e-5 the factor's series (2/w)(1 - s^2/(3w^2)).
     s2 = vx * vx + vy * vy + vz * vz
     tiny = (s2 < (s2 + w * w) * _c((_TINY / 2) ** 2, w)).to(dt)
@@ -227,14 +227,15 @@ def so3_log(R):
 
     ``R`` must be a rotation; nothing here checks it (this is a hot path): other matrices give
     meaningless results without an error, e.g. the reflection ``diag(1, 1, -1)`` gives 0. Check
-    inputs from users and files with :func:`is_rotation` or :func:`check_so3`.
+    inputs from users and files with :func:`minireg.lie_checks.is_rotation` or
+    :func:`minireg.lie_checks.check_so3`.
 
     Args:
         R: ``(..., 3, 3)`` rotation matrices.
     Returns:
         ``(..., 3)`` axis-angle in radians.
     """
-    _check_trailing(R, "R", (3, 3), "so3_log")
+    check_trailing(R, "R", (3, 3), "so3_log")
     if R.dtype in _HALF:
         return so3_log(R.float()).to(R.dtype)
     x, y, z, _, _ = _log_rows(*_soa(R, 9))
@@ -270,7 +271,7 @@ def se3_exp(xi):
     Returns:
         ``(..., 4, 4)`` transforms.
     """
-    _check_trailing(xi, "xi", (6,), "se3_exp")
+    check_trailing(xi, "xi", (6,), "se3_exp")
     if xi.dtype in _HALF:
         return se3_exp(xi.float()).to(xi.dtype)
     rx, ry, rz, x, y, z = _soa(xi, 6)
@@ -295,7 +296,7 @@ def se3_log(H):
     Returns:
         ``(..., 6)`` twists ``(rho, phi)``.
     """
-    _check_trailing(H, "H", (4, 4), "se3_log")
+    check_trailing(H, "H", (4, 4), "se3_log")
     if H.dtype in _HALF:
         return se3_log(H.float()).to(H.dtype)
     m00, m01, m02, tx, m10, m11, m12, ty, m20, m21, m22, tz = _soa(H[..., :3, :], 12)
@@ -313,7 +314,7 @@ def se3_log(H):
 
 def se3_inverse(H):
     """``H^-1 = [[R^T, -R^T t], [0, 1]]`` for ``(..., 4, 4)`` transforms."""
-    _check_trailing(H, "H", (4, 4), "se3_inverse")
+    check_trailing(H, "H", (4, 4), "se3_inverse")
     R, t = _split(H)
     Rt = R.transpose(-1, -2)
     return se3_from_rt(Rt, -(Rt * t.unsqueeze(-2)).sum(-1))
@@ -328,8 +329,8 @@ def transform_points(H, X):
     Returns:
         ``(..., N, 3)``.
     """
-    _check_trailing(H, "H", (4, 4), "transform_points")
-    _check_trailing(X, "X", (3,), "transform_points")
+    check_trailing(H, "H", (4, 4), "transform_points")
+    check_trailing(X, "X", (3,), "transform_points")
     if X.dim() < 2:
         raise ValueError(f"transform_points: argument 'X' must have shape (..., N, 3), got {tuple(X.shape)}")
     R, t = _split(H)
@@ -349,14 +350,14 @@ def se3_interpolate(H0, w):
     Returns:
         ``(..., 4, 4)``.
     """
-    _check_trailing(H0, "H0", (4, 4), "se3_interpolate")
+    check_trailing(H0, "H0", (4, 4), "se3_interpolate")
     w = torch.as_tensor(w, dtype=H0.dtype, device=H0.device)
     return se3_exp(w[..., None] * se3_log(H0))
 
 
 def quat_to_rotmat(q):
     """``(..., 4)`` quaternions ``(w, x, y, z)`` (normalised here) -> ``(..., 3, 3)``."""
-    _check_trailing(q, "q", (4,), "quat_to_rotmat")
+    check_trailing(q, "q", (4,), "quat_to_rotmat")
     q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
     return torch.stack([
@@ -364,73 +365,6 @@ def quat_to_rotmat(q):
         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
     ], -1).reshape(*q.shape[:-1], 3, 3)
-
-
-def random_so3(n, generator=None, dtype=torch.float32, device=None):
-    """``n`` Haar-uniform rotations, ``(n, 3, 3)``: normalised 4-D Gaussians as quaternions."""
-    q = torch.randn(n, 4, generator=generator, dtype=torch.float64, device=device)
-    return quat_to_rotmat(q).to(dtype)
-
-
-def random_se3(n, trans_scale=1.0, generator=None, dtype=torch.float32, device=None):
-    """``n`` transforms with uniform rotations and Gaussian translations of std ``trans_scale``."""
-    R = random_so3(n, generator, torch.float64, device)
-    t = trans_scale * torch.randn(n, 3, generator=generator, dtype=torch.float64, device=device)
-    return se3_from_rt(R, t).to(dtype)
-
-
-def check_se3(H, name="H", atol=1e-4):
-    """Validate transforms at a library boundary; raises ``ValueError`` naming ``name``.
-
-    Checks the shape ``(..., 4, 4)``, finiteness, ``R^T R = I`` and ``det R = 1`` within ``atol`` and
-    the bottom row ``[0, 0, 0, 1]``. Meant for inputs from users and files, not inner loops.
-    """
-    _check_trailing(H, name, (4, 4), "check_se3")
-    bad = ~torch.isfinite(H).reshape(*H.shape[:-2], 16).all(-1)
-    if bad.any():
-        idx = bad.nonzero()[0].tolist()
-        raise ValueError(f"'{name}' has non-finite entries (first at batch index {idx})")
-    check_so3(H[..., :3, :3], name=f"{name}[..., :3, :3]", atol=atol)
-    bottom = H.new_tensor([0, 0, 0, 1])
-    if not torch.allclose(H[..., 3, :], bottom.expand_as(H[..., 3, :]), atol=atol):
-        raise ValueError(f"'{name}' has a bottom row other than [0, 0, 0, 1]")
-    return H
-
-
-def _rotation_defects(R):
-    """``max |R^T R - I|`` and ``det R``, ``(...)`` each; in float32 at least (no half det)."""
-    R = R.to(torch.promote_types(R.dtype, torch.float32))
-    eye = torch.eye(3, dtype=R.dtype, device=R.device)
-    return (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2)), torch.linalg.det(R)
-
-
-def is_rotation(R, atol=1e-4):
-    """Which of ``R`` are rotations: finite, ``|R^T R - I| <= atol`` entry-wise and ``det R > 0``.
-
-    Args:
-        R: ``(..., 3, 3)`` matrices.
-        atol: orthonormality tolerance (the default passes float32 rotations rounded from float64).
-    Returns:
-        ``(...)`` bool tensor; False for non-finite matrices, scalings (``2 I``) and reflections.
-    """
-    _check_trailing(R, "R", (3, 3), "is_rotation")
-    err, det = _rotation_defects(R)
-    return (err <= atol) & (det > 0)  # NaN compares False
-
-
-def check_so3(R, name="R", atol=1e-4):
-    """Validate rotation matrices: shape ``(..., 3, 3)``, finite, orthonormal, ``det = +1``."""
-    _check_trailing(R, name, (3, 3), "check_so3")
-    if not torch.isfinite(R).all():
-        raise ValueError(f"'{name}' has non-finite entries")
-    err, det = _rotation_defects(R)
-    bad = (err > atol) | ((det - 1).abs() > atol)
-    if bad.any():
-        i = bad.reshape(-1).nonzero()[0].item()
-        raise ValueError(
-            f"'{name}' is not a rotation at flat batch index {i}: |R^T R - I| = "
-            f"{err.reshape(-1)[i].item():.2e}, det = {det.reshape(-1)[i].item():.6f}")
-    return R
 
 
 def se3_distance(Ha, Hb):

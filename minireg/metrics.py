@@ -2,8 +2,8 @@
 
 Paper: Eq. 14 (the evaluation metrics, in the experiments section).
 
-Over ~300 lines for a reason: the error functions, :class:`PoseErrors` and the registry that
-gives each of its fields a unit, summary keys and a column (:data:`METRICS`) change together.
+The registry that gives each :class:`PoseErrors` field a unit, summary keys and a Table 1 column is
+its consumer's: :data:`minireg.results.METRICS`.
 
 * ``RE = arccos((tr(R_hat^T R*) - 1) / 2)``, reported in degrees. The cosine is clamped to
   ``[-1, 1]`` so rounding never produces NaN.
@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import torch
 
 from .frames import H0_to_cam_T_m2c
-from .lie import is_rotation, so3_log, transform_points
+from .lie import so3_log, transform_points
+from .lie_checks import is_rotation
 
 
 def _as_tensor(x, name):
@@ -275,7 +276,8 @@ class PoseErrors:
         valid: ``H_hat`` is finite and its rotation block a rotation; where False every error
             above is NaN (and ``add_pass`` False): undefined, a miss.
 
-    Every field but ``valid`` has its entry (unit, summary keys, column) in :data:`METRICS`.
+    Every field but ``valid`` has its entry (unit, summary keys, column) in
+    :data:`minireg.results.METRICS`.
     """
 
     re_deg: torch.Tensor
@@ -286,106 +288,6 @@ class PoseErrors:
     add_cm: torch.Tensor | None = None
     add_pass: torch.Tensor | None = None
     valid: torch.Tensor | None = None
-
-
-@dataclass(frozen=True)
-class Metric:
-    """One per-instance field of the evaluation: its unit, summary keys and Table 1 columns.
-
-    Attributes:
-        field: the :class:`PoseErrors` attribute and ``EvalResult.errors`` key; its unit is in
-            its name (``_deg``, ``_cm``, ``_cm2``, ``_ms``).
-        unit: unit of the values (``"deg"``, ``"cm"``, ``"cm^2"``, ``"ms"``; ``""`` for pass/fail).
-        summary: how ``EvalResult.summary`` reduces it: ``"below"`` (the fraction under each
-            threshold, :func:`map_at`), ``"rate"`` (the mean of a pass/fail where defined; NaN
-            where it is nowhere), ``"mean"``, or ``None`` (stored per instance only).
-        key: summary key; for ``"below"`` a format of ``thr`` (``"re_{thr:g}deg"``).
-        thresholds: the default thresholds of ``"below"``, in ``unit`` (Table 1's columns).
-        label: column label; for ``"below"`` the text after the threshold (``"°"`` -> ``5°``).
-            ``None``: no column.
-        median: summary key of the median (NaN-ignoring), or ``None``.
-        group: ``"te"`` for the interchangeable translation errors: a summary or table shows the
-            one its ``te_field`` names.
-    """
-
-    field: str
-    unit: str
-    summary: str | None = None
-    key: str | None = None
-    thresholds: tuple = ()
-    label: str | None = None
-    median: str | None = None
-    group: str | None = None
-
-    def __post_init__(self):
-        needs_key = self.summary is not None and not self.key
-        if self.summary not in (None, "below", "rate", "mean") or needs_key:
-            raise ValueError(f"Metric {self.field!r}: summary must be None, 'below', 'rate' or "
-                             f"'mean' with a key, got {self.summary!r} and key {self.key!r}")
-        if self.summary == "below" and ("{thr" not in self.key or not self.thresholds):
-            raise ValueError(f"Metric {self.field!r}: a 'below' metric needs thresholds and a key "
-                             f"formatting {{thr}}, got {self.thresholds!r} and {self.key!r}")
-
-    def summarise(self, values, thresholds=None):
-        """This metric's summary entries for ``(K,)`` float64 ``values`` (NaN: undefined, a miss).
-
-        ``thresholds`` (in ``unit``) replaces the defaults of a ``"below"`` metric.
-        """
-        if self.summary == "below":
-            thr = self.thresholds if thresholds is None else thresholds
-            return {self.key.format(thr=t): v for t, v in map_at(values, thr).items()}
-        if self.summary == "rate":
-            return {self.key: values.nanmean().item() if values.isfinite().any() else math.nan}
-        if self.summary == "mean":
-            return {self.key: values.mean().item()}
-        return {}
-
-    def columns(self):
-        """``[(column label, summary key)]`` of this metric's Table 1 columns (default thresholds)."""
-        if self.label is None or self.summary is None:
-            return []
-        if self.summary == "below":
-            return [(f"{t:g}{self.label}", self.key.format(thr=float(t))) for t in self.thresholds]
-        return [(self.label, self.key)]
-
-
-def _registry(*metrics):
-    """``{field: Metric}``; a field registered twice raises ``ValueError`` naming it."""
-    fields = [m.field for m in metrics]
-    twice = sorted({f for f in fields if fields.count(f) > 1})
-    if twice:
-        raise ValueError(f"METRICS: field(s) {twice} registered more than once")
-    return {m.field: m for m in metrics}
-
-
-_TE = {"summary": "below", "key": "te_{thr:g}cm", "thresholds": (1, 2), "median": "te_median",
-       "group": "te"}  # one key for every TE field: te_1cm is "TE^2 < 1 cm^2" on the cm^2 fields
-#: The evaluation's metrics, ``{field: Metric}`` in the order of the stored fields, the summary
-#: keys and the Table 1 columns. A new metric: a :class:`PoseErrors` field and one line here.
-METRICS = _registry(
-    Metric("re_deg", "deg", "below", "re_{thr:g}deg", (5, 10), "°", median="re_median_deg"),
-    Metric("te_cm", "cm", label="cm", **_TE),
-    Metric("te2_cm2", "cm^2", label="cm²", **_TE),
-    Metric("te_cam_cm", "cm", label="cm (cam)", **_TE),
-    Metric("te_cam2_cm2", "cm^2", label="cm² (cam)", **_TE),
-    Metric("add_cm", "cm"),
-    Metric("add_pass", "", "rate", "add_01d", label="ADD(-S)"),
-    Metric("time_ms", "ms", "mean", "time_ms", label="ms"),  # the harness's timing, not PoseErrors
-)
-
-
-def summary_metrics(te_field="te_cm"):
-    """The metrics a summary and a Table 1 block show, in order: every summarised metric, and of
-    the ``"te"`` group only ``te_field``.
-
-    Raises:
-        ValueError: ``te_field`` is not a translation error of :data:`METRICS`.
-    """
-    te_fields = [f for f, m in METRICS.items() if m.group == "te"]
-    if te_field not in te_fields:
-        raise ValueError(f"te_field must be one of {te_fields}, got {te_field!r}")
-    return [m for m in METRICS.values()
-            if m.summary is not None and (m.group is None or m.field == te_field)]
 
 
 def pose_errors(H_hat, sample, add_fraction=0.1):

@@ -34,8 +34,8 @@ from .data.dataset import Augment, PairDataset
 from .data.datasets import RENDERS, get_dataset, repeat_objects
 from .diffusion import DiffusionConfig
 from .evaluate import evaluate
-from .experiments import card_points
 from .inference import Registrar
+from .inference_config import InferenceConfig
 from .train import TrainConfig, train
 
 #: Training settings the stages change besides ``TrainConfig`` fields: the data's.
@@ -75,8 +75,9 @@ class Recipe:
             ``diffusion`` entry a dict of :class:`~minireg.diffusion.DiffusionConfig` fields).
         points: ``{"n_source", "n_model"}`` per training pair (``None``: all).
         stages: the :class:`Stage` s, in order.
-        export: ``net_options`` and ``inference_schedule`` of the exported checkpoint (settings
-            chosen on val that change no weight).
+        export: settings chosen on val that change no weight: ``net_options`` of the exported
+            network, ``inference`` (fields of its card's
+            :class:`~minireg.inference_config.InferenceConfig`, e.g. ``{"schedule": "linear"}``).
     """
 
     name: str
@@ -107,12 +108,17 @@ class Recipe:
 
 # ---- the table --------------------------------------------------------------------------------
 
-def _synth(name, surrogate, mode, epochs, **diffusion):
+def _synth(name, surrogate, mode, epochs, export=None, **diffusion):
     """minireg-synth's recipes (Table 1's synthetic rows, Table 2's retrained ablations): one
     stage, the DCP/RPMNet protocol's 256 / 512 points, translation noise 0.025 m."""
     return Recipe(name, "synth", {"surrogate": surrogate, "mode": mode,
                                   "diffusion": {"gamma_trans": 0.025, **diffusion}},
-                  (Stage("from scratch", epochs),), points={"n_source": 256, "n_model": 512})
+                  (Stage("from scratch", epochs),), points={"n_source": 256, "n_model": 512},
+                  export=export or {})
+
+
+#: The synthetic RPMNet rows run at the paper's 512 / 1024 points, chosen on val (their cards).
+_PAPER_POINTS = {"inference": {"n_source": 512, "n_model": 1024}}
 
 
 _DCP = {"surrogate": "dcp", "match_weight": 0.1, "share_models": True,
@@ -126,8 +132,8 @@ _FROG_TWICE = {"repeat_object": {2: 2}}  # TUD-L's frog (obj 2), the object that
 RECIPES = {r.name: r for r in (
     _synth("synth/dcp", "dcp", "plain", 12),
     _synth("synth/diff-dcp", "dcp", "diffusion", 12),
-    _synth("synth/rpmnet", "rpmnet", "plain", 14),
-    _synth("synth/diff-rpmnet", "rpmnet", "diffusion", 14),
+    _synth("synth/rpmnet", "rpmnet", "plain", 14, export=_PAPER_POINTS),
+    _synth("synth/diff-rpmnet", "rpmnet", "diffusion", 14, export=_PAPER_POINTS),
     _synth("ablation/diff-dcp-cosine-T50", "dcp", "diffusion", 12, schedule="cosine", T=50),
     _synth("ablation/diff-dcp-cosine-T100", "dcp", "diffusion", 12, schedule="cosine", T=100),
     _synth("ablation/diff-dcp-linear-T200", "dcp", "diffusion", 12, schedule="linear", T=200),
@@ -140,7 +146,7 @@ RECIPES = {r.name: r for r in (
               keep="val"),
         Stage("the same at a lower learning rate", 6,
               {**_ONE_SIZE, **_FROG_TWICE, "lr": 3e-4}, keep="val"),
-    ), export={"inference_schedule": "linear"}),
+    ), export={"inference": {"schedule": "linear"}}),
     Recipe("tudl/rpmnet", "tudl-synth", {**_RPMNET, "mode": "plain"}, (Stage("from scratch", 6),)),
     Recipe("tudl/diff-rpmnet", "tudl-synth", {**_RPMNET, "mode": "diffusion"}, (
         Stage("from scratch", 6),
@@ -155,7 +161,7 @@ RECIPES = {r.name: r for r in (
         Stage("every object at one size", 7, {**_FIRST_STEP, **_ONE_SIZE}, keep="val"),
         Stage("the same at a lower learning rate", 5, {**_FIRST_STEP, **_ONE_SIZE, "lr": 3e-4},
               keep="val"),
-    ), export={"inference_schedule": "linear"}),
+    ), export={"inference": {"schedule": "linear"}}),
     # Not shipped yet (Table 1's LM-O RPMNet rows): TUD-L's Diff-RPMNet stages on LM's objects in
     # clutter, each kept epoch chosen on val; stage 1 probed on val after 2 epochs (0.03 at 5 deg
     # on 80 val targets; docs/training-log.md).
@@ -188,15 +194,13 @@ def training_set(recipe, stage, limit=None, seed=0):
 def _val_scores(recipe, runs, progress):
     """``{file name: mean of the four fractions}`` of each run state in ``runs`` on val."""
     val = list(get_dataset(RENDERS[recipe.data]).pairs("val").samples)
-    kind = recipe.export.get("inference_schedule")
     scores = {}
     for path in runs:
         net, diffusion, card = load_checkpoint(path)
         if recipe.export.get("net_options"):
             net = net.with_options(**recipe.export["net_options"])
-        diff = recipe.settings["mode"] == "diffusion"
-        method = Registrar(net, diffusion, steps=diffusion.inference_steps if diff else 1,
-                           inference_schedule=kind if diff else None, **card_points(card))
+        config = InferenceConfig.from_card(card, diffusion).replace(**recipe.export.get("inference", {}))
+        method = Registrar(net, diffusion, config)
         s = evaluate({path.name: method}, val, progress=progress).summary(path.name)
         scores[path.name] = sum(s[k] for k in ("re_5deg", "re_10deg", "te_1cm", "te_2cm")) / 4
     return scores
@@ -267,7 +271,7 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
                              **({"limit": limit} if limit else {})}}
     path = out_dir / f"{Path(recipe.checkpoint).name}.pt"
     card = export_run_state(init, path, net_options=recipe.export.get("net_options"),
-                            inference_schedule=recipe.export.get("inference_schedule"))
+                            inference=recipe.export.get("inference"))
     card.update(card_extra)
     write_text_atomic(path.with_suffix(".json"), json.dumps(card, indent=1) + "\n")
     return card

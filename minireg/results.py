@@ -3,6 +3,10 @@
 :class:`EvalResult` holds what :func:`minireg.evaluate.evaluate` measured (one row of errors per
 instance and method, the predicted poses, batch sizes and invalid counts), summarises it in the
 paper's Table 1 numbers and saves to / loads from JSON.
+
+What it stores and how it summarises each field is the metrics registry :data:`METRICS`
+(:class:`Metric`: a field's unit, summary keys and Table 1 columns); the per-pair errors themselves
+are computed in :mod:`minireg.metrics`.
 """
 
 import json
@@ -12,7 +16,110 @@ from dataclasses import dataclass, field
 import torch
 
 from .atomic import write_text_atomic
-from .metrics import METRICS, paired_bootstrap, summary_metrics
+from .metrics import map_at, paired_bootstrap
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One per-instance field of the evaluation: its unit, summary keys and Table 1 columns.
+
+    Attributes:
+        field: the :class:`~minireg.metrics.PoseErrors` attribute and ``EvalResult.errors`` key;
+            its unit is in its name (``_deg``, ``_cm``, ``_cm2``, ``_ms``).
+        unit: unit of the values (``"deg"``, ``"cm"``, ``"cm^2"``, ``"ms"``; ``""`` for pass/fail).
+        summary: how ``EvalResult.summary`` reduces it: ``"below"`` (the fraction under each
+            threshold, :func:`~minireg.metrics.map_at`), ``"rate"`` (the mean of a pass/fail
+            where defined; NaN where it is nowhere), ``"mean"``, or ``None`` (stored per instance
+            only).
+        key: summary key; for ``"below"`` a format of ``thr`` (``"re_{thr:g}deg"``).
+        thresholds: the default thresholds of ``"below"``, in ``unit`` (Table 1's columns).
+        label: column label; for ``"below"`` the text after the threshold (``"°"`` -> ``5°``).
+            ``None``: no column.
+        median: summary key of the median (NaN-ignoring), or ``None``.
+        group: ``"te"`` for the interchangeable translation errors: a summary or table shows the
+            one its ``te_field`` names.
+    """
+
+    field: str
+    unit: str
+    summary: str | None = None
+    key: str | None = None
+    thresholds: tuple = ()
+    label: str | None = None
+    median: str | None = None
+    group: str | None = None
+
+    def __post_init__(self):
+        needs_key = self.summary is not None and not self.key
+        if self.summary not in (None, "below", "rate", "mean") or needs_key:
+            raise ValueError(f"Metric {self.field!r}: summary must be None, 'below', 'rate' or "
+                             f"'mean' with a key, got {self.summary!r} and key {self.key!r}")
+        if self.summary == "below" and ("{thr" not in self.key or not self.thresholds):
+            raise ValueError(f"Metric {self.field!r}: a 'below' metric needs thresholds and a key "
+                             f"formatting {{thr}}, got {self.thresholds!r} and {self.key!r}")
+
+    def summarise(self, values, thresholds=None):
+        """This metric's summary entries for ``(K,)`` float64 ``values`` (NaN: undefined, a miss).
+
+        ``thresholds`` (in ``unit``) replaces the defaults of a ``"below"`` metric.
+        """
+        if self.summary == "below":
+            thr = self.thresholds if thresholds is None else thresholds
+            return {self.key.format(thr=t): v for t, v in map_at(values, thr).items()}
+        if self.summary == "rate":
+            return {self.key: values.nanmean().item() if values.isfinite().any() else math.nan}
+        if self.summary == "mean":
+            return {self.key: values.mean().item()}
+        return {}
+
+    def columns(self):
+        """``[(column label, summary key)]`` of this metric's Table 1 columns (default thresholds)."""
+        if self.label is None or self.summary is None:
+            return []
+        if self.summary == "below":
+            return [(f"{t:g}{self.label}", self.key.format(thr=float(t))) for t in self.thresholds]
+        return [(self.label, self.key)]
+
+
+def _registry(*metrics):
+    """``{field: Metric}``; a field registered twice raises ``ValueError`` naming it."""
+    fields = [m.field for m in metrics]
+    twice = sorted({f for f in fields if fields.count(f) > 1})
+    if twice:
+        raise ValueError(f"METRICS: field(s) {twice} registered more than once")
+    return {m.field: m for m in metrics}
+
+
+_TE = {"summary": "below", "key": "te_{thr:g}cm", "thresholds": (1, 2), "median": "te_median",
+       "group": "te"}  # one key for every TE field: te_1cm is "TE^2 < 1 cm^2" on the cm^2 fields
+#: The evaluation's metrics, ``{field: Metric}`` in the order of the stored fields, the summary
+#: keys and the Table 1 columns. A new metric: a :class:`~minireg.metrics.PoseErrors` field and
+#: one line here.
+METRICS = _registry(
+    Metric("re_deg", "deg", "below", "re_{thr:g}deg", (5, 10), "°", median="re_median_deg"),
+    Metric("te_cm", "cm", label="cm", **_TE),
+    Metric("te2_cm2", "cm^2", label="cm²", **_TE),
+    Metric("te_cam_cm", "cm", label="cm (cam)", **_TE),
+    Metric("te_cam2_cm2", "cm^2", label="cm² (cam)", **_TE),
+    Metric("add_cm", "cm"),
+    Metric("add_pass", "", "rate", "add_01d", label="ADD(-S)"),
+    Metric("time_ms", "ms", "mean", "time_ms", label="ms"),  # the harness's timing, not PoseErrors
+)
+
+
+def summary_metrics(te_field="te_cm"):
+    """The metrics a summary and a Table 1 block show, in order: every summarised metric, and of
+    the ``"te"`` group only ``te_field``.
+
+    Raises:
+        ValueError: ``te_field`` is not a translation error of :data:`METRICS`.
+    """
+    te_fields = [f for f, m in METRICS.items() if m.group == "te"]
+    if te_field not in te_fields:
+        raise ValueError(f"te_field must be one of {te_fields}, got {te_field!r}")
+    return [m for m in METRICS.values()
+            if m.summary is not None and (m.group is None or m.field == te_field)]
+
 
 ERROR_FIELDS = tuple(METRICS)  # the fields stored per instance, from the metrics registry
 META_FIELDS = ("obj_id", "scene_id", "im_id", "visib_fract", "model_diameter", "symmetric")
@@ -21,7 +128,7 @@ TE_FIELDS = {f: m.label for f, m in METRICS.items() if m.group == "te"}
 _FORMAT = "minireg.EvalResult/1"
 
 
-def _scalar(x):
+def to_scalar(x):
     """Tensor / numpy / Python scalar -> Python float, int or bool (None stays None)."""
     if x is None:
         return None
@@ -30,14 +137,14 @@ def _scalar(x):
     return x
 
 
-def _json_value(x):
+def json_value(x):
     """``x`` with every non-finite float, at any depth of dicts and lists, replaced by None."""
     if isinstance(x, float):
         return x if math.isfinite(x) else None
     if isinstance(x, dict):
-        return {k: _json_value(v) for k, v in x.items()}
+        return {k: json_value(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_value(v) for v in x]
+        return [json_value(v) for v in x]
     return x
 
 
@@ -116,7 +223,7 @@ class EvalResult:
     def summary(self, method, te_field="te_cm", re_thresholds=None, te_thresholds=None,
                 obj_id=None):
         """Table-1 numbers for one method (optionally one object), as the metrics registry
-        (:data:`minireg.metrics.METRICS`) defines them.
+        (:data:`METRICS`) defines them.
 
         Args:
             method: method name.
@@ -176,7 +283,7 @@ class EvalResult:
                "errors": self.errors, "poses": poses, "batch_sizes": self.batch_sizes,
                "invalid": self.invalid, "skipped": self.skipped}
         try:
-            text = json.dumps(_json_value(doc), allow_nan=False, separators=(",", ":"))
+            text = json.dumps(json_value(doc), allow_nan=False, separators=(",", ":"))
         except TypeError as err:
             raise TypeError(f"EvalResult.to_json({path}): {err}") from err
         write_text_atomic(path, text)

@@ -9,7 +9,8 @@ leaves a 15 cm object a few pixels wide). :func:`meshcat_trajectory_html` adds a
 ``Animation``: the page replays it on load, and meshcat's control panel (top right, "Animations")
 has play / pause / reset and a time slider. :func:`show_html` embeds a page in an
 ``<iframe srcdoc=...>``, which works on rendered (static) notebook pages, unlike meshcat's live
-viewer. ``minireg.viz`` re-exports everything public here.
+viewer. :func:`as_numpy` turns tensors or array-likes into checked numpy arrays (``minireg.viz``
+uses it too).
 """
 
 import contextlib
@@ -21,7 +22,7 @@ import warnings
 import numpy as np
 import torch
 
-from .lie import check_se3
+from .lie_checks import check_se3
 
 MODEL_COLOR = (0.6, 0.6, 0.6)
 SOURCE_COLOR = (0.85, 0.2, 0.15)
@@ -29,7 +30,7 @@ MESHCAT_PALETTE = (SOURCE_COLOR, (0.15, 0.45, 0.85), (0.2, 0.65, 0.3), (0.9, 0.6
 MESHCAT_FOV_DEG = 75.0   # vertical field of view of meshcat's default PerspectiveCamera (near 1 cm)
 
 
-def _np(x, name, shape=None):
+def as_numpy(x, name, shape=None):
     """``x`` (tensor or array-like) as a numpy array; ``ValueError`` naming ``name`` if ``shape``
     (a tuple, ``None`` entries free) does not match."""
     arr = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
@@ -82,7 +83,7 @@ def camera_placement(points, elev=20, azim=-60, margin=1.15, min_distance=0.02):
         ``(target, offset)``: two ``(3,)`` float64 arrays, metres: the translation of
         ``/Cameras/default`` (world frame) and the camera's ``position`` (rotated, y-up frame).
     """
-    pts = _np(points, "points", (None, 3)).astype(np.float64)
+    pts = as_numpy(points, "points", (None, 3)).astype(np.float64)
     if not (margin > 0 and min_distance > 0):
         raise ValueError(f"'margin' and 'min_distance' must be > 0, "
                          f"got {margin} and {min_distance}")
@@ -135,7 +136,7 @@ def _cloud_arrays(clouds):
     """The clouds of :func:`meshcat_html` as finite ``(N, 3)`` float32 arrays, not all empty."""
     arrays = {}
     for name, pts in clouds.items():
-        arrays[name] = _np(pts, name, (None, 3)).astype(np.float32)
+        arrays[name] = as_numpy(pts, name, (None, 3)).astype(np.float32)
         if not np.isfinite(arrays[name]).all():
             raise ValueError(f"cloud '{name}' has points that are not finite (NaN or inf)")
     if not any(len(a) for a in arrays.values()):
@@ -203,7 +204,7 @@ def meshcat_html(clouds, colors=None, point_size=0.004):
 
 def _trajectory_poses(poses):
     """``poses`` as a ``(K, 4, 4)`` float64 array of valid rigid transforms, ``K >= 2``."""
-    H = _np(poses, "poses", (None, 4, 4)).astype(np.float64)
+    H = as_numpy(poses, "poses", (None, 4, 4)).astype(np.float64)
     if len(H) < 2:
         raise ValueError(f"'poses' must hold at least 2 poses to animate, got {len(H)}")
     check_se3(torch.from_numpy(H), name="poses")

@@ -2,15 +2,14 @@
 
 ``table(results)`` renders the paper's Table 1 layout: one row per method, one column block per
 dataset with the fractions below 5 and 10 deg, 1 and 2 cm, and the mean time per pair in ms (the
-columns of the metrics registry, :data:`minireg.metrics.METRICS`).
+columns of the metrics registry, :data:`minireg.results.METRICS`).
 """
 
 import csv
 import io
 import math
 
-from .metrics import summary_metrics
-from .results import EvalResult
+from .results import EvalResult, summary_metrics
 
 
 def _columns(te_field, show_add, show_time):

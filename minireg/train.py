@@ -12,31 +12,38 @@ gloo on CPUs) and a :class:`~torch.utils.data.distributed.DistributedSampler`.
 """
 
 import math
-import os
 import platform
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import torch
-import torch.distributed as dist
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 from tqdm.auto import tqdm
 
 from .atomic import copy_atomic, exclusive_lock
-from .checkpoint import (
-    check_kept_epochs,
-    net_name,
-    read_checkpoint,
-    read_run_state,
-    save_run_state,
-    unlogged_batches,
-)
+from .checkpoint import check_kept_epochs, read_checkpoint, read_run_state, save_run_state
 from .diffusion import DiffusionConfig, q_sample
+from .distributed import (
+    any_rank,
+    barrier,
+    destroy_process_group,
+    gather,
+    init_process_group,
+    process_device,
+    rank_and_world,
+)
 from .lie import se3_inverse, transform_points
 from .losses import correspondence_loss, surrogate_l1_loss
 from .nets import build_surrogate, surrogate_class
+from .training_run import (
+    check_same_data,
+    check_world,
+    log_resumed_config,
+    noise_generator,
+    run_in_folder,
+)
 
 MODES = ("plain", "diffaug", "diffusion")
 
@@ -173,68 +180,12 @@ def load_init_weights(net, surrogate, path, device="cpu"):
     net.load_state_dict(state["state_dict"])
 
 
-def _init_dist():
-    """Under ``torchrun`` (``WORLD_SIZE`` > 1) start the process group unless the caller did.
-    Returns whether this call started it (and so must destroy it)."""
-    if dist.is_available() and int(os.environ.get("WORLD_SIZE", "1")) > 1 \
-            and not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-        return True
-    return False
-
-
-def _dist_info():
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-def run_in_folder(out_dir, resume):
-    """What keeps a run from writing into ``out_dir``, or ``None``: a new run (no ``resume``, or
-    ``resume`` without a ``last.pt`` to resume) refuses a folder that holds another run's
-    ``last.pt`` or ``epochNNN.pt``, so that a kept epoch is never one of another run's."""
-    out_dir = Path(out_dir)
-    last, epochs = out_dir / "last.pt", sorted(out_dir.glob("epoch[0-9][0-9][0-9].pt"))
-    if resume and last.exists():
-        return None
-    if last.exists():
-        return f"{out_dir} holds a run (last.pt): --resume continues it; a new run needs a new folder"
-    if epochs:
-        return (f"{out_dir} holds another run's {epochs[0].name} (and no last.pt to resume): a new "
-                "run needs a new folder")
-    return None
-
-
-def noise_generator(seed, rank, world, saved_state=None, epoch=0, batch=0):
-    """The generator of a process's diffusion noise (t and the twists of Alg. 1).
-
-    One process: seeded by ``seed``, or resumed from ``saved_state`` (then a resumed run draws
-    what the uninterrupted one would). Under DDP each rank has its own stream; only rank 0 saves
-    a state, so a rank resuming at ``(epoch, batch) != (0, 0)`` starts a fresh stream of its own
-    for that point, not its first epoch's draws over again.
-    """
-    if world == 1 and saved_state is not None:
-        return torch.Generator().set_state(saved_state)
-    resumed = world > 1 and (epoch or batch)
-    offset = 1_000_003 * (epoch * 100_000 + batch + 1) if resumed else 0
-    return torch.Generator().manual_seed(seed + 1000 * rank + offset)
-
-
 def _time_is_up(config, t_start, world, device):
-    """Whether ``config.max_minutes`` of wall time have passed since ``t_start``.
-
-    Under DDP the ranks agree (any rank past the limit stops them all, after the same batch): a
-    rank that stopped by its own clock would leave the others waiting for it in the next
-    gradient all-reduce, for ever.
-    """
+    """Whether ``config.max_minutes`` of wall time have passed since ``t_start``; under DDP any
+    rank past the limit stops them all, after the same batch."""
     if not config.max_minutes:
         return False
-    up = time.perf_counter() - t_start > 60 * config.max_minutes
-    if world > 1:
-        flag = torch.tensor([float(up)], device=device)
-        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        up = bool(flag.item())
-    return up
+    return any_rank(time.perf_counter() - t_start > 60 * config.max_minutes, world, device)
 
 
 def _checksum(net):
@@ -250,212 +201,198 @@ def train(config, dataset, out_dir=None, resume=False, device=None, progress=Tru
     of each complete epoch's ``last.pt`` as ``epochNNN.pt``. With ``resume=True`` continues from
     ``last.pt``. Returns the trained network (unwrapped from DDP) and the log dict.
 
+    The log has one entry per epoch, or per part of an epoch: one cut by a stop, and the part a
+    periodic save (``config.checkpoint_minutes``) had done, which that save's state logs itself;
+    a resume goes on after it. So every batch in the weights is counted once, whichever save the
+    run resumes from.
+
     ``provenance``: optional ``{"data", "points", "command"}`` (as in a checkpoint card, see
     :func:`~minireg.checkpoint.checkpoint_card`), kept in the log and so in every run state, so
     that any of them can be exported with its full card later
     (:func:`~minireg.checkpoint.export_run_state`).
 
-    Under ``torchrun`` each process runs this with its shard of ``dataset`` (DDP). A process group
-    that this call started, it also destroys before returning: left to the interpreter's exit,
-    gloo's threads can abort the process (``terminate called without an active exception``).
+    Under ``torchrun`` each process runs this with its shard of ``dataset`` (DDP,
+    :mod:`minireg.distributed`). A process group that this call started, it also destroys before
+    returning.
     """
-    owns_group = _init_dist()
+    owns_group = init_process_group()
     try:
-        if out_dir is None or _dist_info()[0]:  # rank 0 alone writes (and guards) the folder
+        if out_dir is None or rank_and_world()[0]:  # rank 0 alone writes (and guards) the folder
             return _train(config, dataset, out_dir, resume, device, progress, provenance)
         with exclusive_lock(Path(out_dir) / ".train.lock", wait=False):  # a second run: refused
             return _train(config, dataset, out_dir, resume, device, progress, provenance)
     finally:
         if owns_group:
-            dist.destroy_process_group()
+            destroy_process_group()
+
+
+@dataclass
+class _Run:
+    """One process's training: what its epochs share."""
+
+    config: TrainConfig
+    net: torch.nn.Module
+    wrapped: torch.nn.Module  # net, or its DistributedDataParallel wrapper
+    opt: torch.optim.Optimizer
+    log: dict
+    out_dir: Path | None
+    rank: int
+    world: int
+    device: torch.device
+    progress: bool
+    gen: torch.Generator = None
+    loader: DataLoader = None
+    sampler: DistributedSampler | None = None
+    order: torch.Generator = None
+    t_start: float = 0.0
+    t_saved: float = 0.0
+
+    def save(self, epoch, batch, part=None):
+        """``last.pt`` and ``log.json`` after ``epoch`` epochs and ``batch`` batches of the next
+        (rank 0 only); ``part``: the log entry of the epoch's batches so far, for a periodic save
+        (its state counts them; the run's own log gets the epoch's entry at its end)."""
+        self.log["wall_s"] = time.perf_counter() - self.t_start
+        if self.rank or not self.out_dir:
+            return
+        log = self.log if part is None else {**self.log, "epochs": [*self.log["epochs"], part]}
+        save_run_state(self.out_dir, self.net, self.opt, epoch, batch, log,
+                       noise_rng=self.gen.get_state())
+        self.t_saved = time.perf_counter()
 
 
 def _train(config, dataset, out_dir, resume, device, progress, provenance):
-    rank, world = _dist_info()
-    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    if device.type == "cuda" and world > 1:
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)))
+    run = _setup(config, out_dir, device, progress)
+    start_epoch, start_batch, noise_state = _resume(run, resume, provenance)
+    run.gen = noise_generator(config.seed, run.rank, run.world, noise_state, start_epoch,
+                              start_batch)
+    _data(run, dataset)
+    done = (start_epoch, start_batch)  # where a resume would go on: (epochs done, batches of the next)
+    for epoch in range(start_epoch, config.epochs):
+        done, stop = _epoch(run, dataset, epoch, start_batch if epoch == start_epoch else 0)
+        if stop:
+            break
+    if run.world > 1:
+        run.log["rank_checksums"] = gather(_checksum(run.net), run.world)
+        run.save(*done)  # the per-epoch save predates the checksums
+        barrier(run.world)
+    return run.net, run.log
+
+
+def _setup(config, out_dir, device, progress):
+    """A fresh network, optimiser and log on this process's device."""
+    rank, world = rank_and_world()
+    device = process_device(device, rank, world)
+    out_dir = Path(out_dir) if out_dir else None
     torch.manual_seed(config.seed)
     net = build_surrogate(config.surrogate, **config.net_kwargs).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=config.lr)
-    schedule = config.diffusion.train_schedule()
-    out_dir = Path(out_dir) if out_dir else None
-    log = {"config": _config_dict(config), "epochs": [], "world_size": world,
+    log = {"config": asdict(config), "epochs": [], "world_size": world,
            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
            "torch": str(torch.__version__), "threads": torch.get_num_threads(),
            "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"}
-    start_epoch, start_batch, noise_state = 0, 0, None
+    return _Run(config, net, net, torch.optim.Adam(net.parameters(), lr=config.lr), log, out_dir,
+                rank, world, device, progress, t_start=time.perf_counter(),
+                t_saved=time.perf_counter())
+
+
+def _resume(run, resume, provenance):
+    """Load ``last.pt`` when resuming (after checking it belongs to this experiment), or the
+    ``init`` weights; returns ``(epoch, batch, noise state)`` to go on from."""
+    config, out_dir, start = run.config, run.out_dir, (0, 0, None)
     problem = run_in_folder(out_dir, resume) if out_dir else None
     if problem:
         raise FileExistsError(problem)
     if resume and out_dir and (out_dir / "last.pt").exists():
-        state = read_run_state(out_dir / "last.pt", device)  # a hostile file is refused
+        path = out_dir / "last.pt"
+        state = read_run_state(path, run.device)  # a hostile file is refused
         check_kept_epochs(out_dir, state)
-        start_epoch, log = state["epoch"], state["log"]
-        start_batch = state.get("batch", 0)  # > 0: saved inside epoch start_epoch + 1
-        saved_world = log.get("world_size", 1)
-        if start_batch and saved_world != world:  # the skipped batches were other processes' shards
-            raise ValueError(f"{out_dir / 'last.pt'} was saved inside epoch {start_epoch + 1} by "
-                             f"{saved_world} process(es); resume it with {saved_world} (this run "
-                             f"has {world}), or from an epoch's end")
+        check_world(state, run.world, path)
+        start = (state["epoch"], state.get("batch", 0), state.get("noise_rng"))
+        run.log = state["log"]
         # settings and data first: another network's weights would fail in load_state_dict
-        _log_resumed_config(log, config, out_dir / "last.pt", start_epoch, start_batch)
-        _check_same_data(log.get("provenance"), provenance, out_dir / "last.pt")
-        net.load_state_dict(state["state_dict"])
-        opt.load_state_dict(state["optimizer"])
-        noise_state = state.get("noise_rng")
-        _log_restored_batches(log, start_epoch, unlogged_batches(state), config.batch_size * world)
+        log_resumed_config(run.log, config, TrainConfig(surrogate=config.surrogate), path,
+                           *start[:2])
+        check_same_data(run.log.get("provenance"), provenance, path)
+        run.net.load_state_dict(state["state_dict"])
+        run.opt.load_state_dict(state["optimizer"])
+        run.t_start -= run.log.get("wall_s", 0.0)
     elif config.init:
-        load_init_weights(net, config.surrogate, config.init, device)
+        load_init_weights(run.net, config.surrogate, config.init, run.device)
     if provenance is not None:
-        log.setdefault("provenance", provenance)  # a resumed run keeps what it began with
-    wrapped = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
-    sampler = DistributedSampler(dataset, world, rank, shuffle=True, seed=config.seed) \
-        if world > 1 else None
-    order = torch.Generator().manual_seed(config.seed)
-    shard = len(sampler) if sampler is not None else len(dataset)  # this process's pairs
+        run.log.setdefault("provenance", provenance)  # a resumed run keeps what it began with
+    return start
+
+
+def _data(run, dataset):
+    """The loader of this process's shard (and the DDP wrapper when there are several)."""
+    config = run.config
+    if run.world > 1:
+        run.wrapped = torch.nn.parallel.DistributedDataParallel(run.net)
+        run.sampler = DistributedSampler(dataset, run.world, run.rank, shuffle=True,
+                                         seed=config.seed)
+    run.order = torch.Generator().manual_seed(config.seed)
+    shard = len(run.sampler) if run.sampler is not None else len(dataset)  # this process's pairs
     if not shard:
         raise ValueError("train: the dataset has no pairs")
-    loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=sampler is None,
-                        sampler=sampler, collate_fn=collate, drop_last=shard > config.batch_size,
-                        num_workers=config.num_workers, generator=order)
-    gen = noise_generator(config.seed, rank, world, noise_state, start_epoch, start_batch)
-    share = config.share_models and world == 1
-    t_start = time.perf_counter() - log.get("wall_s", 0.0)
-    t_saved = time.perf_counter()
-    stop = False
-    done = (start_epoch, start_batch)  # where a resume would go on: (epochs done, batches of the next)
-    logged = start_batch  # of done's batches, those the log counts (restored above, if any)
-    for epoch in range(start_epoch, config.epochs):
-        for obj in (sampler, dataset):  # fresh shuffles and augmentation draws per epoch
-            if hasattr(obj, "set_epoch"):
-                obj.set_epoch(epoch)
-        order.manual_seed(config.seed * 100_003 + epoch)  # an epoch's order: (seed, epoch) alone
-        net.train()
-        total, count, t0 = 0.0, 0, time.perf_counter()
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress or rank,
-                   leave=False)
-        for i, batch in enumerate(bar):
-            if i < start_batch:  # done before the resumed mid-epoch save
-                continue
-            batch = {k: v.to(device) for k, v in batch.items()}
-            X_t, target = training_inputs(batch, config, schedule, gen)
-            loss = _loss(net, wrapped, batch, X_t, target, config, share)  # Eq. 13
-            value = loss.item()  # one device sync per batch, for the check, the sum and the bar
-            if not math.isfinite(value):
-                raise FloatingPointError(
-                    f"the loss became {value} at epoch {epoch + 1}, batch {i + 1}: training "
-                    f"diverged (lr {config.lr}; try a lower --lr); the last run state saved "
-                    "before it is kept" + (f" in {out_dir}" if out_dir else ""))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += value * len(X_t)
-            count += len(X_t)
-            bar.set_postfix(loss=f"{value:.4f}",
-                            pairs_per_s=f"{count / (time.perf_counter() - t0):.1f}")
-            if _time_is_up(config, t_start, world, device):
-                stop = True
-                break
-            if (config.checkpoint_minutes and rank == 0 and out_dir
-                    and time.perf_counter() - t_saved > 60 * config.checkpoint_minutes):
-                log["wall_s"] = time.perf_counter() - t_start
-                save_run_state(out_dir, net, opt, epoch, i + 1, log, noise_rng=gen.get_state(),
-                            logged=start_batch)  # the log counts the batches before a resume
-                t_saved = time.perf_counter()
-        start_batch = 0
-        complete = not stop or i + 1 == len(loader)  # a stop after the last batch ends the epoch
-        done = (epoch + 1, 0) if complete else (epoch, i + 1)  # a stop resumes at the next batch
-        logged = done[1]  # this epoch's entries (and those before a resume) count every batch
-        epoch_s = time.perf_counter() - t0
-        if count:  # a resume after the epoch's last batch has no batches left to log
-            log["epochs"].append({"epoch": epoch + 1, "loss": total / count, "pairs": count,
-                                  "seconds": epoch_s, "pairs_per_s": count / max(epoch_s, 1e-9),
-                                  "complete": complete})
-        log["wall_s"] = time.perf_counter() - t_start
-        if rank == 0 and out_dir:
-            save_run_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
-            if config.keep_epochs and complete:
-                copy_atomic(out_dir / "last.pt", out_dir / f"epoch{epoch + 1:03d}.pt")
-        if stop:
+    run.loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=run.sampler is None,
+                            sampler=run.sampler, collate_fn=collate,
+                            drop_last=shard > config.batch_size, num_workers=config.num_workers,
+                            generator=run.order)
+
+
+def _epoch(run, dataset, epoch, skip):
+    """One epoch (its first ``skip`` batches done before a resume); returns ``(done, stop)``:
+    where a resume would go on, and whether the time budget ran out."""
+    config = run.config
+    for obj in (run.sampler, dataset):  # fresh shuffles and augmentation draws per epoch
+        if hasattr(obj, "set_epoch"):
+            obj.set_epoch(epoch)
+    run.order.manual_seed(config.seed * 100_003 + epoch)  # an epoch's order: (seed, epoch) alone
+    run.net.train()
+    schedule, share = config.diffusion.train_schedule(), config.share_models and run.world == 1
+    total, count, t0, stop, i = 0.0, 0, time.perf_counter(), False, -1
+
+    def entry(complete):
+        seconds = time.perf_counter() - t0
+        return {"epoch": epoch + 1, "loss": total / count, "pairs": count, "seconds": seconds,
+                "pairs_per_s": count / max(seconds, 1e-9), "complete": complete}
+
+    bar = tqdm(run.loader, desc=f"epoch {epoch + 1}/{config.epochs}",
+               disable=not run.progress or run.rank, leave=False)
+    for i, batch in enumerate(bar):
+        if i < skip:  # done before the resumed mid-epoch save
+            continue
+        batch = {k: v.to(run.device) for k, v in batch.items()}
+        X_t, target = training_inputs(batch, config, schedule, run.gen)
+        loss = _loss(run.net, run.wrapped, batch, X_t, target, config, share)  # Eq. 13
+        value = loss.item()  # one device sync per batch, for the check, the sum and the bar
+        if not math.isfinite(value):
+            raise FloatingPointError(
+                f"the loss became {value} at epoch {epoch + 1}, batch {i + 1}: training "
+                f"diverged (lr {config.lr}; try a lower --lr); the last run state saved "
+                "before it is kept" + (f" in {run.out_dir}" if run.out_dir else ""))
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        run.opt.step()
+        total, count = total + value * len(X_t), count + len(X_t)
+        bar.set_postfix(loss=f"{value:.4f}", pairs_per_s=f"{count / (time.perf_counter() - t0):.1f}")
+        if _time_is_up(config, run.t_start, run.world, run.device):
+            stop = True
             break
-    if world > 1:
-        sums = [None] * world
-        dist.all_gather_object(sums, _checksum(net))
-        log["rank_checksums"] = sums
-        if rank == 0 and out_dir:  # the per-epoch save predates the checksums
-            save_run_state(out_dir, net, opt, *done, log, noise_rng=gen.get_state(), logged=logged)
-        dist.barrier()  # no rank leaves (and tears down) while rank 0 still writes
-    return net, log
-
-
-def _log_restored_batches(log, epoch, batches, pairs_per_batch):
-    """A mid-epoch save's ``batches`` that no log entry counts (a periodic save, then the process
-    was killed): they are in the weights, so the log gets an incomplete entry for them (no loss:
-    it was not kept)."""
-    if batches:
-        log["epochs"].append({"epoch": epoch + 1, "loss": None, "pairs": batches * pairs_per_batch,
-                              "seconds": None, "pairs_per_s": None, "complete": False,
-                              "restored": True})
-
-
-#: ``TrainConfig`` fields a resumed run may change (budgets and plumbing); any other change would
-#: make the resumed run a different experiment than the one its weights and log belong to.
-RESUMABLE_FIELDS = ("epochs", "max_minutes", "checkpoint_minutes", "keep_epochs", "num_workers",
-                    "init")
-
-
-#: What a run's provenance records of its data (``{"data": ..., "points": ...}``), by the
-#: ``minireg train`` flag that sets it.
-DATA_FLAGS = {("data", "dataset"): "--data", ("data", "split"): "--split",
-              ("data", "pairs"): "--limit (pairs)", ("data", "repeat_objects"): "--repeat-object",
-              ("data", "augment"): "--no-augment (augment)", ("points", "n_source"): "--n-source",
-              ("points", "n_model"): "--n-model"}
-
-
-def _check_same_data(old, new, path):
-    """A resume trains on the data the run began with: ``ValueError`` naming each data flag
-    whose value differs (both values), unless ``old`` or ``new`` is unknown (``None``). A field
-    that ``old`` does not record (a run begun before minireg recorded it) is not compared."""
-    if not old or not new:
-        return
-    changed = [f"{flag} {old[part][key]!r}, now {new.get(part, {}).get(key)!r}"
-               for (part, key), flag in DATA_FLAGS.items()
-               if key in old.get(part, {}) and old[part][key] != new.get(part, {}).get(key)]
-    if changed:
-        raise ValueError(f"{path}: this run was trained on other data ({'; '.join(changed)}); "
-                         "resume with the same data flags or start a new run (--out)")
-
-
-def _log_resumed_config(log, config, path, epoch, batch):
-    """Keep ``log["config"]`` the config that ran last, and list in ``log["resumes"]`` what each
-    resume changed (``{field: [old, new]}``). A field missing from an older log counts as its
-    default. Raises ``ValueError`` naming ``path`` and the fields if a change is not in
-    :data:`RESUMABLE_FIELDS`."""
-    old, new = log["config"], _config_dict(config)
-    defaults = _config_dict(TrainConfig(surrogate=config.surrogate))
-    changed = {k: [old.get(k, defaults.get(k)), v] for k, v in new.items()
-               if old.get(k, defaults.get(k)) != v}
-    fixed = sorted(k for k in changed if k not in RESUMABLE_FIELDS)
-    if fixed:
-        raise ValueError(f"{path}: this run was trained with other {', '.join(fixed)} "
-                         f"({', '.join(f'{k}: {changed[k][0]!r}, now {changed[k][1]!r}' for k in fixed)})"
-                         f"; resume with the same settings or start a new run (--out)")
-    if changed:
-        log.setdefault("resumes", []).append({"epoch": epoch, "batch": batch, "changed": changed})
-        log["config"] = new
-
-
-def _config_dict(config):
-    d = asdict(config)
-    d["diffusion"] = asdict(config.diffusion)
-    return d
+        if config.checkpoint_minutes and time.perf_counter() - run.t_saved > 60 * config.checkpoint_minutes:
+            run.save(epoch, i + 1, part=entry(complete=False))
+    complete = not stop or i + 1 == len(run.loader)  # a stop after the last batch ends the epoch
+    done = (epoch + 1, 0) if complete else (epoch, i + 1)  # a stop resumes at the next batch
+    if count:  # a resume after the epoch's last batch has no batches left to log
+        run.log["epochs"].append(entry(complete))
+    run.save(*done)
+    if run.rank == 0 and run.out_dir and config.keep_epochs and complete:
+        copy_atomic(run.out_dir / "last.pt", run.out_dir / f"epoch{epoch + 1:03d}.pt")
+    return done, stop
 
 
 def train_config(stored):
-    """The :class:`TrainConfig` of a run's stored config dict (its ``log["config"]``;
-    older runs named the surrogate ``model``; fields a later minireg dropped are ignored)."""
+    """The :class:`TrainConfig` of a run's stored config dict (its ``log["config"]``; fields a
+    later minireg dropped are ignored)."""
     known = {f.name for f in fields(TrainConfig)}
     kwargs = {k: v for k, v in stored.items() if k in known}
-    kwargs["surrogate"] = net_name(stored)
     return TrainConfig(**kwargs)

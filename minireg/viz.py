@@ -6,8 +6,10 @@ Inputs may be torch tensors or numpy arrays; poses are ``(..., 4, 4)`` transform
 ``[[R, t], [0, 1]]``, rotations are drawn as axis-angle vectors ``Log(R)`` (radians) and
 translations in metres.
 
-The static meshcat scenes (:func:`meshcat_html`, :func:`meshcat_trajectory_html`,
-:func:`show_html`, :func:`camera_placement`) live in :mod:`minireg.scene` and are re-exported here.
+The static meshcat scenes (:func:`~minireg.scene.meshcat_html`,
+:func:`~minireg.scene.meshcat_trajectory_html`, :func:`~minireg.scene.show_html`,
+:func:`~minireg.scene.camera_placement`) and the colours ``MODEL_COLOR`` / ``SOURCE_COLOR`` live in
+:mod:`minireg.scene`: import them from there.
 """
 
 import matplotlib.pyplot as plt
@@ -15,23 +17,11 @@ import numpy as np
 import torch
 
 from .lie import so3_log
-from .scene import (
-    MESHCAT_FOV_DEG,
-    MESHCAT_PALETTE,
-    MODEL_COLOR,
-    SOURCE_COLOR,
-    _np,
-    camera_placement,
-    meshcat_html,
-    meshcat_trajectory_html,
-    show_html,
-)
+from .scene import MODEL_COLOR, SOURCE_COLOR, as_numpy
 
-__all__ = [  # this module's names and the re-exported ones of .scene
-    "MESHCAT_FOV_DEG", "MESHCAT_PALETTE", "MODEL_COLOR", "SOURCE_COLOR", "camera_placement",
-    "equal_axes", "meshcat_html", "meshcat_trajectory_html", "plot_alignment",
-    "plot_alignment_steps", "plot_curves", "plot_error_vs_step", "plot_frames", "plot_pose_cloud",
-    "pose_coordinates", "setup", "show", "show_html"]
+__all__ = ["equal_axes", "plot_alignment", "plot_alignment_steps", "plot_curves",
+           "plot_error_vs_step", "plot_frames", "plot_pose_cloud", "pose_coordinates", "setup",
+           "show"]
 
 
 def setup(dpi=100, fontsize=8):
@@ -63,7 +53,7 @@ def pose_coordinates(H):
     Returns:
         ``(rotvec, trans)``: two ``(n, 3)`` numpy arrays, radians and metres.
     """
-    H = torch.as_tensor(_np(H, "H")).to(torch.float64).reshape(-1, 4, 4)
+    H = torch.as_tensor(as_numpy(H, "H")).to(torch.float64).reshape(-1, 4, 4)
     return so3_log(H[:, :3, :3]).numpy(), H[:, :3, 3].numpy()
 
 
@@ -76,7 +66,7 @@ def _axes3d(ax, figsize=(3, 3)):
 
 def equal_axes(ax, points, pad=0.05):
     """Give a 3-D axis equal, cubic limits that contain ``points`` (``(..., 3)``) with a margin."""
-    pts = _np(points, "points").reshape(-1, 3)
+    pts = as_numpy(points, "points").reshape(-1, 3)
     lo, hi = pts.min(0), pts.max(0)
     centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 1e-6) * (1 + pad)
     ax.set_xlim(centre[0] - half, centre[0] + half)
@@ -110,7 +100,7 @@ def plot_pose_cloud(H, axes=None, color=None, label=None, s=4, alpha=0.6, title=
     if centre is not None and limits is None:
         raise ValueError("'centre' places the fixed cubes of 'limits': give 'limits' too")
     middles = np.zeros((2, 3)) if centre is None else np.concatenate(
-        pose_coordinates(_np(centre, "centre", (4, 4))))
+        pose_coordinates(as_numpy(centre, "centre", (4, 4))))
     rot, trans = pose_coordinates(H)
     if axes is None:
         fig = plt.figure(figsize=(6, 3))
@@ -140,7 +130,7 @@ def plot_frames(H, ax=None, scale=0.05, lw=1.5, alpha=1.0, labels=None):
     Returns:
         the axis.
     """
-    H = _np(H, "H").reshape(-1, 4, 4)
+    H = as_numpy(H, "H").reshape(-1, 4, 4)
     ax = _axes3d(ax)
     for i, h in enumerate(H):
         o = h[:3, 3]
@@ -166,10 +156,10 @@ def plot_alignment(source, model, H=None, ax=None, title=None, s=1.0, elev=20, a
     Returns:
         the axis.
     """
-    src = _np(source, "source", (None, 3))
-    mdl = _np(model, "model", (None, 3))
+    src = as_numpy(source, "source", (None, 3))
+    mdl = as_numpy(model, "model", (None, 3))
     if H is not None:
-        h = _np(H, "H", (4, 4))
+        h = as_numpy(H, "H", (4, 4))
         src = src @ h[:3, :3].T + h[:3, 3]
     ax = _axes3d(ax)
     _scatter3(ax, mdl, s=s, color=MODEL_COLOR, alpha=0.5, label="model")
@@ -193,7 +183,7 @@ def plot_alignment_steps(source, model, poses, titles=None, size=1.8, s=0.6):
     Returns:
         the figure.
     """
-    poses = _np(poses, "poses").reshape(-1, 4, 4)
+    poses = as_numpy(poses, "poses").reshape(-1, 4, 4)
     fig = plt.figure(figsize=(size * len(poses), size))
     for k, h in enumerate(poses):
         ax = fig.add_subplot(1, len(poses), k + 1, projection="3d")
@@ -216,8 +206,8 @@ def plot_curves(curves, ax=None, xlabel="", ylabel="", logy=False, title=None, m
         _, ax = plt.subplots(figsize=figsize)
     for name, c in curves.items():
         x, y = c if isinstance(c, tuple) else (None, c)
-        y = _np(y, name).reshape(-1)
-        x = np.arange(len(y)) if x is None else _np(x, name).reshape(-1)
+        y = as_numpy(y, name).reshape(-1)
+        x = np.arange(len(y)) if x is None else as_numpy(x, name).reshape(-1)
         ax.plot(x, y, label=name, marker=marker, ms=3)
     if logy:
         ax.set_yscale("log")
@@ -234,7 +224,7 @@ def plot_curves(curves, ax=None, xlabel="", ylabel="", logy=False, title=None, m
 def plot_error_vs_step(errors, ax=None, ylabel="error", logy=True, title=None):
     """Errors along a reverse trajectory: ``{name: (S + 1,)}``, index 0 being the start ``H_T``."""
     first = next(iter(errors.values()))
-    steps = np.arange(len(_np(first, "errors")))
+    steps = np.arange(len(as_numpy(first, "errors")))
     curves = {k: (steps, v) for k, v in errors.items()}
     ax = plot_curves(curves, ax=ax, xlabel="reverse steps taken", ylabel=ylabel, logy=logy,
                      title=title, marker="o")

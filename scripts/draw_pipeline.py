@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
-from minireg.viz import MODEL_COLOR, SOURCE_COLOR
+from minireg.scene import MODEL_COLOR, SOURCE_COLOR
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "pipeline.png"
 STAGES = [  # (title, formula, note, toy pose of the scan: angle [rad], shift)

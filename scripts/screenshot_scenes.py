@@ -22,7 +22,7 @@ SRCDOC = re.compile(r'<iframe srcdoc="([^"]*)"')
 
 
 def committed_scenes(notebook):
-    """The meshcat pages embedded in ``notebook``'s outputs (by ``minireg.viz.show_html``)."""
+    """The meshcat pages embedded in ``notebook``'s outputs (by ``minireg.scene.show_html``)."""
     cells = json.loads(notebook.read_text())["cells"]
     pages = []
     for cell in cells:

@@ -5,7 +5,7 @@ import os
 import pytest
 import torch
 
-from minireg.lie import random_se3
+from minireg.lie_sampling import random_se3
 
 
 @pytest.fixture(scope="module")
@@ -21,13 +21,13 @@ def one_thread():
 def make_tiny_bop():
     """``make(root, splits, seed)``: a synthetic BOP dataset of the primitive objects at ``root``
     (``splits``: ``{split: (scenes, images per scene)}``), objects 0.4 to 0.7 m from the camera."""
-    from minireg.data import synthetic as synth  # the renderer: only for the tests that use it
+    from minireg.data import render, render_bop  # the renderer: only for the tests using it
 
-    config = synth.SynthConfig(layout=synth.SceneLayout(z_range=(0.4, 0.7)))
+    config = render.SynthConfig(layout=render.SceneLayout(z_range=(0.4, 0.7)))
 
     def make(root, splits, seed):
-        return synth.make_synthetic_bop(root, synth.primitive_objects(), splits, seed=seed,
-                                        config=config)
+        return render_bop.make_synthetic_bop(root, render.primitive_objects(), splits, seed=seed,
+                                             config=config)
 
     return make
 

@@ -14,7 +14,8 @@ from minireg.bop_results import (
 )
 from minireg.evaluate import evaluate
 from minireg.frames import cam_T_m2c_to_H0
-from minireg.lie import random_se3, transform_points
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.metrics import rotation_error_deg
 
 

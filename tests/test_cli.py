@@ -8,8 +8,9 @@ import torch
 from minireg.bop_results import bop_filename, read_bop_results
 from minireg.checkpoint import CHECKPOINT_DIR
 from minireg.cli import build_parser, main
-from minireg.evaluate import EvalResult
-from minireg.experiments import SHIPPED, card_points, shipped_methods
+from minireg.experiments import SHIPPED, shipped_methods
+from minireg.inference_config import InferenceConfig
+from minireg.results import EvalResult
 
 
 def test_help_lists_the_commands():
@@ -20,13 +21,28 @@ def test_help_lists_the_commands():
         assert cmd in res.stdout
 
 
+def test_train_flags_default_to_the_config_dataclasses():
+    """Issue 33: a default is written once, in TrainConfig / DiffusionConfig; the flags read it."""
+    from dataclasses import MISSING, fields
+
+    from minireg.diffusion import DiffusionConfig
+    from minireg.train import TrainConfig
+
+    args = build_parser().parse_args(["train"])
+    compared = 0
+    for cls in (TrainConfig, DiffusionConfig):
+        for f in fields(cls):
+            if f.default is not MISSING and hasattr(args, f.name):
+                assert getattr(args, f.name) == f.default, f.name
+                compared += 1
+    assert compared >= 15
+
+
 def test_train_flags_parse():
-    args = build_parser().parse_args(["train", "--model", "rpmnet", "--mode", "plain", "--T", "50",
+    args = build_parser().parse_args(["train", "--surrogate", "rpmnet", "--mode", "plain", "--T", "50",
                                       "--schedule", "linear", "--gamma-rot", "0.05"])
     assert (args.surrogate, args.mode, args.T, args.schedule, args.gamma_rot) == \
         ("rpmnet", "plain", 50, "linear", 0.05)
-    # --surrogate is the flag's name; --model, as the older cards' commands spell it, is the same
-    assert build_parser().parse_args(["train", "--surrogate", "rpmnet"]).surrogate == "rpmnet"
 
 
 def test_first_step_fraction_and_init_flags(tmp_path, capsys):
@@ -74,14 +90,6 @@ def test_inference_schedule_flag(capsys):
     assert "invalid choice" in _rejected(["eval", "--inference-schedule", "sigmoid"], capsys)
     assert "without --inference-schedule" in _rejected(
         ["eval", "--inference-schedule", "cosine", "--update-cards"], capsys)
-
-
-def test_a_stored_config_names_its_surrogate_under_either_key():
-    from minireg.checkpoint import net_name
-    from minireg.train import TrainConfig, _config_dict
-
-    assert net_name(_config_dict(TrainConfig(surrogate="rpmnet"))) == "rpmnet"
-    assert net_name({"model": "dcp", "mode": "plain"}) == "dcp"  # a log from before the rename
 
 
 def _rejected(argv, capsys):
@@ -265,12 +273,12 @@ def test_unreadable_bop_folder_is_one_line_naming_the_flag(tmp_path, capsys):
 
 def _no_pairs(monkeypatch):
     """``build_pairs`` that finds nothing usable, as on a dataset whose every depth is missing."""
-    from minireg.data import datasets, pairs
+    from minireg.data import datasets, pair_config
 
     def build_pairs(root, *args, n_source=512, n_model=1024, **kwargs):
-        report = pairs.PairReport()
+        report = pair_config.PairReport()
         report.count("missing_depth", "test scene 1 image 0 instance 0 (obj 1): missing image")
-        return pairs.PairSet([], report, {})
+        return pair_config.PairSet([], report, {})
 
     monkeypatch.setattr(datasets, "build_pairs", build_pairs)
 
@@ -317,7 +325,9 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
     assert card["command"].startswith("minireg train --data ") and "--keep-epochs" in card["command"]
     assert card["epochs_completed"] == 1
     kept, _, kept_card = load_checkpoint(run / "epoch001.pt")
-    assert card_points(kept_card) == card_points(card) == {"n_source": 32, "n_model": 64}
+    kept_inference = InferenceConfig.from_card(kept_card)  # a run state: as it trained
+    assert kept_inference == InferenceConfig.from_card(card)
+    assert (kept_inference.n_source, kept_inference.n_model) == (32, 64)
     for name, value in kept.state_dict().items():
         assert torch.equal(net.state_dict()[name], value), name
     scaled = tmp_path / "scaled.pt"  # a weightless option chosen after training
@@ -336,7 +346,7 @@ def test_train_records_its_provenance_and_export_writes_a_kept_epoch(tmp_path, c
                  "linear"]) == 0
     assert "with a linear inference schedule" in capsys.readouterr().out
     card3 = load_checkpoint(paced)[2]
-    assert card3["inference_schedule"]["kind"] == "linear"
+    assert card3["inference"]["schedule"] == "linear" and "chosen on val" in card3["inference"]["note"]
     methods, _ = shipped_methods(["Diff-DCP"], checkpoints={"Diff-DCP": paced})
     assert methods["Diff-DCP"].schedule.name == "linear5"
     assert "invalid choice" in _rejected(["export", str(run / "epoch001.pt"), str(paced),

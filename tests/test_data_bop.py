@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from minireg.data import bop
+from minireg.data import bop, bop_format
 
 CUBE_PLY = """ply
 format ascii 1.0
@@ -89,10 +89,10 @@ def test_reads_release_layout(real_like):
     (real_like / "lm/train_pbr/000007").mkdir(parents=True)  # ... and LM's training images
     assert bop.list_scene_ids(paths, "train_pbr") == [7]
     assert paths.split_dir("test") == (real_like / "lmo/test").resolve()
-    info = bop.read_models_info(paths.models_dir)[5]
+    info = bop_format.read_models_info(paths.models_dir)[5]
     assert info.diameter == pytest.approx(0.173205) and info.symmetric
     assert info.extents == pytest.approx((0.1, 0.1, 0.1))
-    mesh = bop.load_model_mesh(paths.model(5))
+    mesh = bop_format.load_model_mesh(paths.model(5))
     assert mesh.extents == pytest.approx([100, 100, 100])  # file units: mm
     assert bop.read_targets(paths.root / "test_targets_bop19.json") == [bop.Target(2, 3, 5, 1)]
     assert bop.list_scene_ids(paths, "test") == [2]
@@ -104,15 +104,15 @@ def test_reads_release_layout(real_like):
     K, depth_scale = scene.cameras[3]
     np.testing.assert_allclose(K.reshape(-1), K_ROW)
     assert depth_scale == 0.1
-    depth = bop.read_depth_mm(paths.depth("test", 2, 3), depth_scale)
+    depth = bop_format.read_depth_mm(paths.depth("test", 2, 3), depth_scale)
     assert depth.shape == (6, 8) and depth.max() == pytest.approx(750.0)
-    assert bop.read_mask(paths.mask("test", 2, 3, 0)).sum() == 12
-    assert bop.read_camera_json(paths.root)["K"][1, 1] == pytest.approx(573.57043)
+    assert bop_format.read_mask(paths.mask("test", 2, 3, 0)).sum() == 12
+    assert bop_format.read_camera_json(paths.root)["K"][1, 1] == pytest.approx(573.57043)
 
 
 def test_pose_round_trip():
-    T = bop.pose_from_bop(R_ROW, [10.0, -20.0, 800.0])
-    back = bop.pose_to_bop(T)
+    T = bop_format.pose_from_bop(R_ROW, [10.0, -20.0, 800.0])
+    back = bop_format.pose_to_bop(T)
     np.testing.assert_allclose(back["cam_R_m2c"], R_ROW)
     np.testing.assert_allclose(back["cam_t_m2c"], [10.0, -20.0, 800.0])
 
@@ -121,7 +121,7 @@ def test_missing_scene_gt_names_the_file(real_like):
     target = real_like / "lmo/test/000002/scene_gt.json"
     target.unlink()
     paths = bop.BopPaths.from_root(real_like / "lmo")
-    with pytest.raises(bop.BopMissingFile, match="000002/scene_gt.json"):
+    with pytest.raises(bop_format.BopMissingFile, match="000002/scene_gt.json"):
         bop.read_scene(paths, "test", 2)
 
 
@@ -129,7 +129,7 @@ def test_missing_scene_gt_names_the_file(real_like):
 def test_corrupt_json_names_the_file(real_like, name):
     target = real_like / "lmo/test/000002" / name
     target.write_text(target.read_text()[:-7])
-    with pytest.raises(bop.BopFormatError, match=name):
+    with pytest.raises(bop_format.BopFormatError, match=name):
         bop.read_scene(bop.BopPaths.from_root(real_like / "lmo"), "test", 2)
 
 
@@ -138,10 +138,10 @@ def test_malformed_entries_name_the_file(real_like):
     gt = json.loads((sdir / "scene_gt.json").read_text())
     gt["3"][1]["cam_R_m2c"] = [1, 0, 0]
     _dump(sdir / "scene_gt.json", gt)
-    with pytest.raises(bop.BopFormatError, match=r"scene_gt.json \(image 3, instance 1\)"):
+    with pytest.raises(bop_format.BopFormatError, match=r"scene_gt.json \(image 3, instance 1\)"):
         bop.read_scene(bop.BopPaths.from_root(real_like / "lmo"), "test", 2)
     _dump(sdir / "scene_gt.json", {"three": []})
-    with pytest.raises(bop.BopFormatError, match="image ids"):
+    with pytest.raises(bop_format.BopFormatError, match="image ids"):
         bop.read_scene(bop.BopPaths.from_root(real_like / "lmo"), "test", 2)
 
 
@@ -154,29 +154,29 @@ def test_nan_intrinsics_are_reported_per_image(real_like):
     assert len(scene.gt[3]) == 2  # the annotations themselves are kept
     cam = real_like / "lmo/camera.json"
     cam.write_text(cam.read_text().replace("572.4114", "NaN"))
-    with pytest.raises(bop.BopFormatError, match="camera.json"):
-        bop.read_camera_json(real_like / "lmo")
+    with pytest.raises(bop_format.BopFormatError, match="camera.json"):
+        bop_format.read_camera_json(real_like / "lmo")
 
 
 def test_truncated_png_and_missing_files(real_like):
     png = real_like / "lmo/test/000002/depth/000003.png"
     png.write_bytes(png.read_bytes()[:40])
-    with pytest.raises(bop.BopFormatError, match="000003.png"):
-        bop.read_depth_mm(png, 0.1)
-    with pytest.raises(bop.BopMissingFile, match="000003_000001.png"):
-        bop.read_mask(png.parent.parent / "mask_visib/000003_000001.png")
-    with pytest.raises(bop.BopMissingFile, match="obj_000007.ply"):
-        bop.load_model_mesh(real_like / "lm/models/obj_000007.ply")
+    with pytest.raises(bop_format.BopFormatError, match="000003.png"):
+        bop_format.read_depth_mm(png, 0.1)
+    with pytest.raises(bop_format.BopMissingFile, match="000003_000001.png"):
+        bop_format.read_mask(png.parent.parent / "mask_visib/000003_000001.png")
+    with pytest.raises(bop_format.BopMissingFile, match="obj_000007.ply"):
+        bop_format.load_model_mesh(real_like / "lm/models/obj_000007.ply")
     (real_like / "lm/models/models_info.json").unlink()
-    with pytest.raises(bop.BopMissingFile, match="models_info.json"):
-        bop.read_models_info(real_like / "lm/models")
+    with pytest.raises(bop_format.BopMissingFile, match="models_info.json"):
+        bop_format.read_models_info(real_like / "lm/models")
 
 
 def test_broken_model_file(real_like):
     ply = real_like / "lm/models/obj_000005.ply"
     ply.write_text(CUBE_PLY[:200])
-    with pytest.raises(bop.BopFormatError, match="obj_000005.ply"):
-        bop.load_model_mesh(ply)
+    with pytest.raises(bop_format.BopFormatError, match="obj_000005.ply"):
+        bop_format.load_model_mesh(ply)
 
 
 def test_pairs_from_release_layout(real_like):
@@ -220,12 +220,12 @@ def test_no_rotation_is_rejected_naming_the_instance(real_like, name):
         gt["3"][1]["cam_R_m2c"] = NOT_ROTATIONS[name]
 
     _edit_gt(real_like, bad)
-    with pytest.raises(bop.BopFormatError,
+    with pytest.raises(bop_format.BopFormatError,
                        match=r"scene_gt.json \(image 3, instance 1\): cam_R_m2c (is no rotation|has "
                              r"non-finite)"):
         _read(real_like)
-    with pytest.raises(bop.BopFormatError, match="is no rotation|non-finite"):
-        bop.pose_from_bop(NOT_ROTATIONS[name], [0, 0, 500])
+    with pytest.raises(bop_format.BopFormatError, match="is no rotation|non-finite"):
+        bop_format.pose_from_bop(NOT_ROTATIONS[name], [0, 0, 500])
 
 
 def test_near_rotation_is_projected_onto_SO3(real_like):
@@ -246,11 +246,11 @@ def test_near_rotation_is_projected_onto_SO3(real_like):
     np.testing.assert_allclose(g0.cam_T_m2c[:3, :3], R, atol=1e-12)  # the nearest rotation
     s2 = 1.0115 ** (2 / 3)
     assert g0.rot_deviation == pytest.approx(np.sqrt(3) * (s2 - 1))  # ||(s^2 - 1) I||_F, ~0.0133
-    assert 0.005 < g1.rot_deviation < bop.ROT_TOL
+    assert 0.005 < g1.rot_deviation < bop_format.ROT_TOL
     np.testing.assert_allclose(g0.cam_T_m2c[:3, 3], [0.01, -0.02, 0.8])  # translation untouched
     # an exact rotation is used as stored, bit for bit
-    assert np.array_equal(bop.pose_from_bop(R_ROW, [0, 0, 1])[:3, :3], R)
-    assert bop.rotation_from_bop(R_ROW)[1] == 0.0
+    assert np.array_equal(bop_format.pose_from_bop(R_ROW, [0, 0, 1])[:3, :3], R)
+    assert bop_format.rotation_from_bop(R_ROW)[1] == 0.0
 
 
 BAD_CAMERAS = {
@@ -268,8 +268,8 @@ BAD_CAMERAS = {
 def test_bad_scene_camera_names_file_and_image(real_like, name):
     entry, msg = BAD_CAMERAS[name]
     path = real_like / "lmo/test/000002/scene_camera.json"
-    with pytest.raises(bop.BopFormatError, match=rf"scene_camera.json: image 3.*{msg}"):
-        bop.camera_from_bop(entry, path, 3)
+    with pytest.raises(bop_format.BopFormatError, match=rf"scene_camera.json: image 3.*{msg}"):
+        bop_format.camera_from_bop(entry, path, 3)
     _dump(path, {"3": entry})
     scene = _read(real_like)
     assert 3 not in scene.cameras and "scene_camera.json: image 3" in scene.camera_errors[3]
@@ -284,8 +284,8 @@ def test_bad_scene_camera_names_file_and_image(real_like, name):
 def test_bad_camera_json_depth_scale(real_like, value):
     cam = json.loads((real_like / "lmo/camera.json").read_text())
     _dump(real_like / "lmo/camera.json", {**cam, "depth_scale": value})
-    with pytest.raises(bop.BopFormatError, match=r"camera.json: depth_scale must be"):
-        bop.read_camera_json(real_like / "lmo")
+    with pytest.raises(bop_format.BopFormatError, match=r"camera.json: depth_scale must be"):
+        bop_format.read_camera_json(real_like / "lmo")
 
 
 def _drop_t(gt):
@@ -314,17 +314,18 @@ def test_malformed_gt_entry_is_blamed_not_the_info_count(real_like, edit, msg):
     if edit is not _unwrapped:  # (it has 3 keys against 2 infos already)
         _edit_gt(real_like, lambda info: info["3"].append(info["3"][0]), "scene_gt_info.json")
     # the counts differ, but the malformed entry itself is named
-    with pytest.raises(bop.BopFormatError, match=r"scene_gt.json ?" + msg):
+    with pytest.raises(bop_format.BopFormatError, match=r"scene_gt.json ?" + msg):
         _read(real_like)
 
 
 def test_info_problems_name_scene_gt_info(real_like):
     _edit_gt(real_like, lambda info: info["3"][1].pop("visib_fract"), "scene_gt_info.json")
-    with pytest.raises(bop.BopFormatError,
+    with pytest.raises(bop_format.BopFormatError,
                        match=r"scene_gt_info.json \(image 3, instance 1\): malformed entry"):
         _read(real_like)
     _edit_gt(real_like, lambda info: info["3"].pop(), "scene_gt_info.json")
-    with pytest.raises(bop.BopFormatError, match="scene_gt_info.json: image 3 has 1 entries"):
+    with pytest.raises(bop_format.BopFormatError,
+                       match="scene_gt_info.json: image 3 has 1 entries"):
         _read(real_like)
 
 
@@ -337,5 +338,6 @@ def test_targets_with_bad_inst_count_are_kept_with_their_problem(real_like):
     assert [t.problem is None for t in tgs] == [False] * 5 + [True] * 2
     assert tgs[0].problem == "inst_count -1 is not a positive integer"
     _dump(path, [good])
-    with pytest.raises(bop.BopFormatError, match=r"test_targets_bop19.json target 0: malformed"):
+    with pytest.raises(bop_format.BopFormatError,
+                       match=r"test_targets_bop19.json target 0: malformed"):
         bop.read_targets(path)

@@ -12,14 +12,14 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from minireg.data import bop
+from minireg.data import bop, bop_format, render
 from minireg.data import bop_synth as bs
 from minireg.data import synthetic as synth
 from minireg.data.models import ENV_VAR, bop_models_dir, load_bop_objects
 from minireg.lie import transform_points
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*fewer than .* targets")  # tiny renders
-QUIET = synth.DepthNoise(sigma_at_half_m=0.0)  # noise-free depth for geometric checks
+QUIET = render.DepthNoise(sigma_at_half_m=0.0)  # noise-free depth for geometric checks
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def lm_models(bop_models):
 
 def _tiny_tudl(**layout_changes):
     spec = bs.tiny_spec("tudl", n_images=3, camera_scale=0.5)
-    layout = replace(spec.config.layout, occluders=synth.Occluders(probability=0.6),
+    layout = replace(spec.config.layout, occluders=render.Occluders(probability=0.6),
                      **layout_changes)
     return replace(spec, config=replace(spec.config, noise=QUIET, layout=layout))
 
@@ -107,18 +107,18 @@ def test_load_bop_objects_keeps_bop_frame_ids_and_symmetries(tudl_models, lm_mod
 
 
 def test_load_bop_objects_bad_inputs_name_the_file(tudl_models, lm_models, tmp_path):
-    with pytest.raises(bop.BopMissingFile, match="obj_000003.ply"):
+    with pytest.raises(bop_format.BopMissingFile, match="obj_000003.ply"):
         load_bop_objects(lm_models, [3])  # in models_info.json, no PLY (the bowl)
-    with pytest.raises(bop.BopFormatError, match="no entry for object 99"):
+    with pytest.raises(bop_format.BopFormatError, match="no entry for object 99"):
         load_bop_objects(tudl_models, [99])
     bad = tmp_path / "models"
     shutil.copytree(tudl_models, bad)
     ply = bad / "obj_000003.ply"
     ply.write_bytes(ply.read_bytes()[:2000])  # header and a few vertices: truncated
-    with pytest.raises(bop.BopFormatError, match="obj_000003.ply"):
+    with pytest.raises(bop_format.BopFormatError, match="obj_000003.ply"):
         load_bop_objects(bad, [3])
     (bad / "models_info.json").write_text("{not json")
-    with pytest.raises(bop.BopFormatError, match="models_info.json"):
+    with pytest.raises(bop_format.BopFormatError, match="models_info.json"):
         load_bop_objects(bad)
 
 
@@ -137,7 +137,7 @@ def test_poses_follow_the_view_sphere(name):
     rng = np.random.default_rng(0)
     radii = [0.1] * len(spec.obj_ids)
     poses = [T for _ in range(50 if name == "lmo" else 200)
-             for _, T in synth.sample_poses(rng, radii, cam, layout)]
+             for _, T in render.sample_poses(rng, radii, cam, layout)]
     assert len(poses) >= 200
     elev = np.array([_elevation_deg(T) for T in poses])
     dist = np.array([np.linalg.norm(T[:3, 3]) for T in poses])
@@ -155,11 +155,11 @@ def test_poses_follow_the_view_sphere(name):
 
 
 def test_view_rotation_without_roll_keeps_model_up_in_the_image():
-    view = synth.ViewSphere(elevation_deg=(0.0, 60.0), roll=False)
+    view = render.ViewSphere(elevation_deg=(0.0, 60.0), roll=False)
     rng = np.random.default_rng(1)
     for _ in range(20):
         ray = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
-        R = synth.view_rotation(rng, view, ray)
+        R = render.view_rotation(rng, view, ray)
         assert (R @ [0, 0, 1.0])[1] < 0  # model z -> image up (camera -y)
         d = -R.T @ ray  # camera direction in the model frame
         assert 0.0 <= np.rad2deg(np.arcsin(d[2])) <= 60.0
@@ -181,7 +181,7 @@ def test_render_keeps_bop_ids_and_files_byte_identical(tudl_render, tudl_models)
             info = json.loads((paths.scene_dir(split, t.scene_id) / "scene_gt_info.json")
                               .read_text())[str(t.im_id)][0]
             assert info["visib_fract"] >= 0.7 and t.obj_id in spec.target_obj_ids
-    cam = bop.read_camera_json(root)
+    cam = bop_format.read_camera_json(root)
     assert (cam["width"], cam["height"]) == (320, 240) and cam["K"][0, 0] == pytest.approx(257.5)
 
 
@@ -211,7 +211,7 @@ def test_lm_render_shows_one_lm_object_per_scene_with_lm_targets(tmp_path, lm_mo
         scene = bop.read_scene(paths, "test", scene_id)
         assert {g.obj_id for insts in scene.gt.values() for g in insts} == {obj_id}
     assert {t.obj_id for t in bop.read_targets(root / "test_targets_bop19.json")} <= {1, 5, 9}
-    assert bop.read_camera_json(root)["K"][0, 0] == pytest.approx(572.4114 / 2)
+    assert bop_format.read_camera_json(root)["K"][0, 0] == pytest.approx(572.4114 / 2)
 
 
 def test_occluders_appear_in_depth_without_gt_or_mask(tudl_render):
@@ -224,9 +224,9 @@ def test_occluders_appear_in_depth_without_gt_or_mask(tudl_render):
             info = json.loads((paths.scene_dir(split, scene_id) / "scene_gt_info.json").read_text())
             for im_id, insts in scene.gt.items():
                 assert len(insts) == 1 and len(info[str(im_id)]) == 1  # the target only
-                depth = bop.read_depth_mm(paths.depth(split, scene_id, im_id), 1.0)
-                m = bop.read_mask(paths.mask(split, scene_id, im_id, 0, visib=False))
-                mv = bop.read_mask(paths.mask(split, scene_id, im_id, 0))
+                depth = bop_format.read_depth_mm(paths.depth(split, scene_id, im_id), 1.0)
+                m = bop_format.read_mask(paths.mask(split, scene_id, im_id, 0, visib=False))
+                mv = bop_format.read_mask(paths.mask(split, scene_id, im_id, 0))
                 assert not (paths.mask(split, scene_id, im_id, 1)).exists()
                 n_occluded += bool(((depth > 0) & ~m).any())  # only an occluder is there
                 row = info[str(im_id)][0]
@@ -253,7 +253,7 @@ def test_pairs_on_the_render_map_source_onto_model(tudl_render):
                               cache=False)
     assert len(pairs) == len(bop.read_targets(root / "test_targets_bop19.json")) >= 3
     for s in pairs:
-        mesh = bop.load_model_mesh(root / "models" / f"obj_{s['obj_id']:06d}.ply")
+        mesh = bop_format.load_model_mesh(root / "models" / f"obj_{s['obj_id']:06d}.ply")
         dense = cKDTree(trimesh.sample.sample_surface(mesh, 50_000, seed=1)[0] * 1e-3)
         dist, _ = dense.query(transform_points(s["H0"], s["source"]).numpy())
         assert dist.mean() < 3e-3, f"scene {s['scene_id']} image {s['im_id']}"

@@ -13,7 +13,7 @@ from PIL import Image
 from scipy.spatial import cKDTree
 from torch.utils.data import DataLoader
 
-from minireg.data import bop
+from minireg.data import bop, bop_format
 from minireg.data.dataset import Augment, PairDataset
 from minireg.data.pairs import build_pairs
 from minireg.frames import H0_to_cam_T_m2c
@@ -43,7 +43,8 @@ def test_H0_maps_source_onto_model_surface(tiny_bop_seed11, test_pairs):
     dense = {}
     for s in test_pairs:
         if s["obj_id"] not in dense:
-            mesh = bop.load_model_mesh(bop.BopPaths.from_root(tiny_bop_seed11).model(s["obj_id"]))
+            path = bop.BopPaths.from_root(tiny_bop_seed11).model(s["obj_id"])
+            mesh = bop_format.load_model_mesh(path)
             dense[s["obj_id"]] = cKDTree(trimesh.sample.sample_surface(mesh, 100_000, seed=1)[0]
                                          * 1e-3)
         dist, _ = dense[s["obj_id"]].query(transform_points(s["H0"], s["source"]).numpy())
@@ -118,7 +119,7 @@ def test_outliers_removed_and_gt_crop_is_opt_in(copy):
     g = next(g for g in scene.gt[tg.im_id] if g.obj_id == tg.obj_id)
     depth_path = paths.depth("test", tg.scene_id, tg.im_id)
     depth = np.array(Image.open(depth_path))
-    mask = bop.read_mask(paths.mask("test", tg.scene_id, tg.im_id, g.inst_id)) & (depth > 0)
+    mask = bop_format.read_mask(paths.mask("test", tg.scene_id, tg.im_id, g.inst_id)) & (depth > 0)
     v, u = np.nonzero(mask)
     depth[v[:20], u[:20]] += 1500  # 1.5 m behind: background leaking into the mask
     Image.fromarray(depth).save(depth_path)
@@ -190,7 +191,7 @@ def test_nan_intrinsics_skip_that_image(copy):
 
 def test_missing_scene_gt_raises_naming_it(copy):
     (copy / "test/000001/scene_gt.json").unlink()
-    with pytest.raises(bop.BopFormatError, match="scene_gt.json"):
+    with pytest.raises(bop_format.BopFormatError, match="scene_gt.json"):
         build_pairs(copy, **SMALL)
 
 
@@ -393,14 +394,14 @@ def test_near_rotation_projected_in_pairs(copy, test_pairs):
 
 def test_no_rotation_raises_in_pairs(copy):
     tg, g = _set_first_rotation(copy, lambda R: np.zeros_like(R))
-    with pytest.raises(bop.BopFormatError,
+    with pytest.raises(bop_format.BopFormatError,
                        match=rf"scene_gt.json \(image {tg.im_id}, instance {g.inst_id}\): cam_R_m2c "
                              "is no rotation"):
         build_pairs(copy, **SMALL)
 
 
 def test_pair_config_keeps_the_cache_key_of_the_keyword_settings():
-    from minireg.data.pairs import PairConfig
+    from minireg.data.pair_config import PairConfig
     # the settings part of the cache key, as build_pairs wrote it before PairConfig existed
     assert json.dumps(PairConfig(obj_ids={3, 1}, n_source=64).key(), sort_keys=True) == (
         '{"gt_crop": false, "min_points": 32, "min_valid_px": 100, "min_visib_fract": 0.5, '
@@ -410,7 +411,7 @@ def test_pair_config_keeps_the_cache_key_of_the_keyword_settings():
 
 
 def test_build_pairs_takes_a_config_or_keywords_alike(tiny_bop_seed11):
-    from minireg.data.pairs import PairConfig
+    from minireg.data.pair_config import PairConfig
     by_kw = build_pairs(tiny_bop_seed11, seed=5, **SMALL)
     config = PairConfig(n_source=128, n_model=256, seed=1)
     by_config = build_pairs(tiny_bop_seed11, "test", "test_targets_bop19.json", config, seed=5,
@@ -441,10 +442,10 @@ def test_two_processes_writing_one_cache_do_not_collide(tmp_path, monkeypatch):
     def savez_while_another_writer_finishes(file, **kw):
         savez(file, **kw)
         monkeypatch.setattr(pair_cache.np, "savez", savez)
-        pair_cache._save_cache(path, arrays, report)  # the other process, start to finish
+        pair_cache.save_cache(path, arrays, report)  # the other process, start to finish
 
     monkeypatch.setattr(pair_cache.np, "savez", savez_while_another_writer_finishes)
-    pair_cache._save_cache(path, arrays, report)
+    pair_cache.save_cache(path, arrays, report)
     with np.load(path) as z:
         assert z["x"].tolist() == [0, 1, 2]
     assert [p.name for p in tmp_path.iterdir()] == ["pairs.npz"]  # no temp file left behind

@@ -12,7 +12,8 @@ from minireg.diffusion import (
     reverse_step,
 )
 from minireg.geometry import OracleSurrogate, weighted_procrustes
-from minireg.lie import random_se3, se3_exp, se3_interpolate, se3_inverse, se3_log, transform_points
+from minireg.lie import se3_exp, se3_interpolate, se3_inverse, se3_log, transform_points
+from minireg.lie_sampling import random_se3
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.schedules import cosine_schedule, linear_schedule
 
@@ -163,7 +164,7 @@ def test_register_calls_the_surrogate_contract():
             return torch.eye(4).expand(X_t.shape[0], 4, 4)
 
     src = torch.randn(2, 10, 3)
-    H = register(Cached(), src, src, cosine_schedule(200), steps=5)
+    H = register(Cached(), src, src, cosine_schedule(200).respace(5))
     assert calls == {"encode_model": 1, "encode_source": 1, "step": 5, "kwargs": [5] * 5}
     torch.testing.assert_close(H, torch.eye(4).expand(2, 4, 4))
     register(Cached(), src, src, cosine_schedule(3), surrogate_kwargs={"steps_seen": -1})

@@ -7,9 +7,12 @@ import re
 import pytest
 import torch
 
-from minireg.evaluate import EvalResult, evaluate, table
-from minireg.lie import random_se3, se3_inverse, transform_points
+from minireg.evaluate import evaluate
+from minireg.lie import se3_inverse, transform_points
+from minireg.lie_sampling import random_se3
 from minireg.metrics import map_at, rotation_error_deg
+from minireg.results import EvalResult
+from minireg.tables import table
 
 
 def fake_samples(n=3, seed=0):
@@ -297,11 +300,11 @@ def test_table_squared_and_per_object_snapshot():
 def test_a_new_metric_is_one_registry_line(monkeypatch):
     """The worked example of docs/architecture.md: a registry entry gives a summary key and a
     column; with the field stored per instance (its PoseErrors field) that is all."""
-    from minireg import metrics
+    from minireg import results
     res = hand_result()
     for m, chamfer in (("A", [0.2, 0.4, 3.0, None]), ("B", [5.0] * 4)):
         res.errors[m]["chamfer_cm"] = chamfer
-    monkeypatch.setitem(metrics.METRICS, "chamfer_cm", metrics.Metric(
+    monkeypatch.setitem(results.METRICS, "chamfer_cm", results.Metric(
         "chamfer_cm", "cm", "below", "chamfer_{thr:g}cm", (0.5,), "cm CD"))
     assert res.summary("A")["chamfer_0.5cm"] == 0.5  # None (undefined) is a miss
     assert table(res, fmt="csv", show_time=False).splitlines() == [
@@ -315,12 +318,8 @@ def test_an_unknown_te_field_is_named():
             call()
 
 
-def test_split_modules_are_re_exported_from_evaluate():
-    from minireg import evaluate as ev
-    from minireg import results, tables
-    assert ev.EvalResult is results.EvalResult and ev.table is tables.table
-    assert (ev.ERROR_FIELDS, ev.META_FIELDS, ev.TE_FIELDS) == (
-        results.ERROR_FIELDS, results.META_FIELDS, results.TE_FIELDS)
+def test_result_fields_keep_their_order_and_labels():
+    from minireg import results
     assert results.ERROR_FIELDS == ("re_deg", "te_cm", "te2_cm2", "te_cam_cm", "te_cam2_cm2",
                                     "add_cm", "add_pass", "time_ms")  # saved JSON field order
     assert results.TE_FIELDS == {"te_cm": "cm", "te2_cm2": "cm²", "te_cam_cm": "cm (cam)",

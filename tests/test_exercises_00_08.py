@@ -5,8 +5,8 @@ import numpy as np
 import torch
 
 from minireg import frames, lie
-from minireg.data import bop
-from minireg.data.pairs import backproject, gt_box_crop
+from minireg.data import bop_format
+from minireg.data.pair_clouds import backproject, gt_box_crop
 from minireg.exercises import ex00_setup, ex08_bop
 from minireg.exercises.selftest import refuses as _refuses
 from minireg.exercises.selftest import rejects as _rejects
@@ -15,7 +15,7 @@ from minireg.frames import cam_T_m2c_to_H0
 # --- 00 --------------------------------------------------------------------------------------
 
 def _pose_via_library(R_flat, t_mm):
-    return torch.from_numpy(np.stack([bop.pose_from_bop(r, t) for r, t in
+    return torch.from_numpy(np.stack([bop_format.pose_from_bop(r, t) for r, t in
                                       zip(R_flat.numpy(), t_mm.numpy())]))
 
 
@@ -27,8 +27,8 @@ def _pose_by_hand(R_flat, t_mm):
 
 
 def test_ex00_refuses_the_library(capsys):
-    _refuses(ex00_setup.check_pose_from_bop, _pose_via_library, "minireg.data.bop.pose_from_bop",
-             capsys)
+    _refuses(ex00_setup.check_pose_from_bop, _pose_via_library,
+             "minireg.data.bop_format.pose_from_bop", capsys)
     _refuses(ex00_setup.check_H0_from_cam_pose, cam_T_m2c_to_H0,
              "minireg.frames.cam_T_m2c_to_H0", capsys)
     _refuses(ex00_setup.check_H0_from_cam_pose, lambda T, c: frames.cam_T_m2c_to_H0(T, c),
@@ -85,7 +85,8 @@ def test_ex08_refuses_the_library(capsys):
         kept = torch.from_numpy(gt_box_crop(p.numpy(), T.numpy(), b.numpy()))
         return (p[:, None] == kept[None]).all(-1).any(-1)
 
-    _refuses(ex08_bop.check_gt_box_crop, via_library, "minireg.data.pairs.gt_box_crop", capsys)
+    _refuses(ex08_bop.check_gt_box_crop, via_library, "minireg.data.pair_clouds.gt_box_crop",
+             capsys)
 
 
 def test_ex08_accepts_from_scratch_and_rejects_wrong(capsys):

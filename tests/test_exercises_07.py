@@ -7,6 +7,7 @@ from minireg import diffusion, lie
 from minireg.exercises import ex07_training
 from minireg.exercises.selftest import refuses as _refuses
 from minireg.exercises.selftest import rejects as _rejects
+from minireg.lie_sampling import random_se3
 from minireg.schedules import cosine_schedule
 from minireg.train import TrainConfig, training_inputs
 
@@ -56,7 +57,7 @@ def test_ex07_1_reference_is_what_training_inputs_draws():
     g = torch.Generator().manual_seed(5)
     B = 6
     source = 0.05 * torch.randn(B, 40, 3, generator=g)
-    H0 = lie.random_se3(B, trans_scale=0.05, generator=g)
+    H0 = random_se3(B, trans_scale=0.05, generator=g)
     config = TrainConfig(mode="diffusion")
     schedule = config.diffusion.train_schedule()
     X_ref, target_ref = training_inputs({"source": source, "H0": H0}, config, schedule,
@@ -120,7 +121,7 @@ def test_ex07_2_rejects_other_draws(capsys):
 def test_ex07_2_plain_draw_is_the_plain_task_up_to_alpha_bar_T():
     """With (T, 0) the input is X moved by Exp(sqrt(alpha_bar_T) Log H0): almost X for cosine."""
     s = cosine_schedule(200)
-    H0 = lie.random_se3(4, trans_scale=0.05, generator=torch.Generator().manual_seed(3),
-                        dtype=torch.float64)
+    H0 = random_se3(4, trans_scale=0.05, generator=torch.Generator().manual_seed(3),
+                    dtype=torch.float64)
     H_T = lie.se3_interpolate(H0, s.alphas_cumprod[s.T].sqrt().expand(4))
     assert lie.se3_log(H_T).norm(dim=-1).max() < 1e-3 * lie.se3_log(H0).norm(dim=-1).max()

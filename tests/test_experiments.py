@@ -10,6 +10,7 @@ import torch
 
 from minireg import checkpoint, experiments
 from minireg.diffusion import DiffusionConfig
+from minireg.inference_config import InferenceConfig
 from minireg.nets import build_surrogate
 from minireg.train import TrainConfig, train_config
 
@@ -38,7 +39,7 @@ def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path,
     methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                                 checkpoints={"Diff-DCP": tmp_path / "mine.pt"})
     assert list(methods) == ["Diff-DCP"] and notes == ["note: no shipped checkpoint for DCP"]
-    assert methods["Diff-DCP"].steps == DiffusionConfig().inference_steps
+    assert methods["Diff-DCP"].config.steps == DiffusionConfig().inference_steps
     assert methods["Diff-DCP"].net.config() == dcp.config()
     with pytest.raises(TypeError, match=r"mine.pt holds DCP weights, not the Diff-RPMNet row's"):
         experiments.shipped_methods(checkpoints={"Diff-RPMNet": tmp_path / "mine.pt"})
@@ -53,10 +54,10 @@ def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch
     chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
     default, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                             checkpoints=chosen)
-    assert (default["DCP"].steps, default["Diff-DCP"].steps) == (1, 5)
+    assert (default["DCP"].config.steps, default["Diff-DCP"].config.steps) == (1, 5)
     methods, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                             checkpoints=chosen, steps=10)
-    assert (methods["DCP"].steps, methods["Diff-DCP"].steps) == (1, 10)
+    assert (methods["DCP"].config.steps, methods["Diff-DCP"].config.steps) == (1, 10)
     assert methods["Diff-DCP"].schedule.T == 10
 
 
@@ -64,18 +65,18 @@ def test_a_card_chooses_the_diff_rows_inference_schedule_and_the_caller_may_over
         tmp_path, monkeypatch):
     monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
-    card = {"name": "m", "inference_schedule": {"kind": "linear", "note": "chosen on val"}}
+    card = {"name": "m", "inference": {"schedule": "linear", "note": "chosen on val"}}
     checkpoint.save_checkpoint(tmp_path / "mine.pt", dcp, "dcp", DiffusionConfig(), card)
     chosen = {"DCP": tmp_path / "mine.pt", "Diff-DCP": tmp_path / "mine.pt"}
     methods, _ = experiments.table1_methods(["DCP", "Diff-DCP"], baselines=False,
                                             checkpoints=chosen)
-    assert methods["Diff-DCP"].inference_schedule == "linear"
+    assert methods["Diff-DCP"].config.schedule == "linear"
     assert methods["Diff-DCP"].schedule.name == "linear5"
-    assert methods["DCP"].inference_schedule is None  # one call: no schedule to choose
+    assert methods["DCP"].config.schedule is None  # one call: no schedule to choose
     over, _ = experiments.table1_methods(["Diff-DCP"], baselines=False, checkpoints=chosen,
                                          inference_schedule="cosine")
     assert over["Diff-DCP"].schedule.name == "cosine5"
-    assert experiments.card_inference_schedule({"name": "no choice"}) is None
+    assert InferenceConfig.from_card({"name": "no choice"}).schedule is None
 
 
 def test_refine_puts_an_icp_row_after_each_learned_row(tmp_path, monkeypatch):
@@ -112,9 +113,7 @@ def test_each_dataset_runs_the_checkpoints_of_its_own_folder(dataset):
         card = json.loads((checkpoint.CHECKPOINT_DIR / folder / f"{experiments.SHIPPED[row]}.json")
                           .read_text())
         assert method.net.config() == card["net_config"], row
-        assert (method.n_source, method.n_model) == tuple(experiments.card_points(card).values())
-        if row.startswith("Diff-"):
-            assert method.inference_schedule == experiments.card_inference_schedule(card), row
+        assert method.config == InferenceConfig.from_card(card), row
 
 
 def test_unknown_ablation_block_is_named():
@@ -141,7 +140,7 @@ def test_retrained_blocks_load_their_own_schedule_and_T(tmp_path, monkeypatch):
     monkeypatch.setitem(experiments.RETRAINED, "T", {"lin": "a", "cos50": "b"})
     methods = experiments.ablation_methods("dcp", "T")
     assert list(methods) == ["lin", "cos50"]
-    assert [(m.diffusion.schedule, m.diffusion.T, m.steps) for m in methods.values()] == [
+    assert [(m.diffusion.schedule, m.diffusion.T, m.config.steps) for m in methods.values()] == [
         ("linear", 200, 5), ("cosine", 50, 5)]
 
 
@@ -201,7 +200,8 @@ def test_exported_checkpoint_loads_with_its_card(tmp_path):
     loaded, diffusion, stored = checkpoint.load_checkpoint(tmp_path / "mine.pt")
     assert stored == card and diffusion == config.diffusion
     assert loaded.config() == net.config()
-    assert experiments.card_points(stored) == {"n_source": 8, "n_model": None}
+    inference = InferenceConfig.from_card(stored)
+    assert (inference.steps, inference.n_source, inference.n_model) == (5, 8, None)  # as trained
 
 
 def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
@@ -237,9 +237,12 @@ def test_export_run_state_writes_the_card_of_a_run_that_ended_there(tmp_path):
     assert (card["epochs_completed"], card["pairs_seen"]) == (0, 4)  # 2 batches of 2
     assert {k: card[k] for k in given} == given and card["name"] == "a"
     assert checkpoint.load_checkpoint(tmp_path / "a.pt")[2] == card
-    with pytest.raises(ValueError, match="unknown schedule 'sigmoid'"):
+    with pytest.raises(ValueError, match="'schedule' must be None or one of"):
         checkpoint.export_run_state(state, tmp_path / "s.pt", provenance=given,
-                                     inference_schedule="sigmoid")
+                                     inference={"schedule": "sigmoid"})
+    with pytest.raises(TypeError, match=r"no field\(s\) \['kind'\]"):
+        checkpoint.export_run_state(state, tmp_path / "s.pt", provenance=given,
+                                     inference={"kind": "linear"})
     assert not (tmp_path / "s.pt").exists()
     with pytest.raises(ValueError, match=r"dcp\.pt is a checkpoint, not a training run state"):
         checkpoint.export_run_state(checkpoint.CHECKPOINT_DIR / "dcp.pt", tmp_path / "b.pt")
@@ -267,21 +270,24 @@ def test_export_of_a_stopped_run_counts_its_pairs_once(tmp_path):
     assert card["exported_from"]["batch"] == 1 and card["pairs_seen"] == 2
 
 
-def test_train_config_reads_older_stored_configs():
-    config = train_config({"model": "rpmnet", "mode": "plain", "retired_field": 1,
-                                       "diffusion": {"T": 50}})
+def test_train_config_ignores_fields_a_later_minireg_dropped():
+    config = train_config({"surrogate": "rpmnet", "mode": "plain", "retired_field": 1,
+                           "diffusion": {"T": 50}})
     assert (config.surrogate, config.mode, config.diffusion.T) == ("rpmnet", "plain", 50)
 
 
 @pytest.mark.parametrize("entry, says", [
     ({"points": "abc"}, r"points must be an object"),
-    ({"points": {"n_source": -3}}, r"points.n_source must be an integer >= 1 or null, got -3"),
-    ({"inference_schedule": "linear"}, r"inference_schedule must be \{\"kind\": one of"),
+    ({"points": {"n_source": -3}}, r"points: 'n_source' must be an integer >= 1, got -3"),
+    ({"inference": "linear"}, r"'inference' must be an object of InferenceConfig's fields"),
+    ({"inference": {"kind": "linear"}}, r"'inference' has unknown key\(s\) \['kind'\]"),
+    ({"inference": {"schedule": "sigmoid"}}, r"inference: 'schedule' must be None or one of"),
+    ({"inference": {"steps": 0}}, r"inference: 'steps' must be an integer >= 1, got 0"),
+    ({"inference": {"deterministic": "yes"}}, r"inference: 'deterministic' must be True or False"),
 ])
 def test_a_bad_card_entry_is_named(entry, says):
     """Issue 32: a card with "points": "abc" raised AttributeError; a bare-string
     inference_schedule was silently ignored."""
     card = {"name": "mine", **entry}
     with pytest.raises(ValueError, match=f"card 'mine': {says}"):
-        experiments.card_points(card)
-        experiments.card_inference_schedule(card)
+        InferenceConfig.from_card(card, DiffusionConfig())

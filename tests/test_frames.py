@@ -1,7 +1,8 @@
 import torch
 
 from minireg.frames import H0_to_cam_T_m2c, cam_T_m2c_to_H0
-from minireg.lie import random_se3, transform_points
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 
 
 def test_conversion_round_trips_and_maps_source_onto_model():

@@ -3,7 +3,8 @@
 import torch
 
 from minireg.geometry import _SpecialProcrustes, weighted_procrustes
-from minireg.lie import random_se3, so3_vee, transform_points
+from minireg.lie import so3_vee, transform_points
+from minireg.lie_sampling import random_se3
 
 
 def test_weighted_procrustes_recovers_a_transform_with_an_exact_bottom_row():

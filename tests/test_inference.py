@@ -12,7 +12,9 @@ import torch
 from minireg.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 from minireg.diffusion import DiffusionConfig
 from minireg.inference import Registrar
-from minireg.lie import random_se3, transform_points
+from minireg.inference_config import InferenceConfig
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.nets import build_surrogate
 from minireg.nets import common as nets_common
 
@@ -97,15 +99,39 @@ def test_registrar_rejects_steps_below_one(steps):
 def test_registrar_runs_the_inference_schedule_it_is_given():
     trained_cosine = DiffusionConfig(schedule="cosine")
     default = Registrar(tiny_net(), trained_cosine, steps=5)
-    assert default.inference_schedule is None and default.schedule.name == "cosine5"
-    linear = Registrar(tiny_net(), trained_cosine, steps=5, inference_schedule="linear")
+    assert default.config.schedule is None and default.schedule.name == "cosine5"
+    linear = Registrar(tiny_net(), trained_cosine, steps=5, schedule="linear")
     expected = DiffusionConfig(schedule="linear").inference_schedule(5)
     torch.testing.assert_close(linear.schedule.betas, expected.betas, rtol=0, atol=0)
     assert linear.diffusion == trained_cosine  # the network's own config is left as it was
     source, model = pair()
     assert not torch.equal(default(source, model), linear(source, model))
-    with pytest.raises(ValueError, match="unknown schedule 'sigmoid'"):
-        Registrar(tiny_net(), inference_schedule="sigmoid")
+    with pytest.raises(ValueError, match=r"'schedule' must be None or one of \('cosine', 'linear'\), "
+                                         "got 'sigmoid'"):
+        Registrar(tiny_net(), schedule="sigmoid")
+
+
+def test_registrar_settings_are_one_config_and_positional_steps_are_refused():
+    config = InferenceConfig(steps=2, n_source=16)
+    reg = Registrar(tiny_net(), None, config, starts=4)  # a field overridden by name
+    assert reg.config == InferenceConfig(steps=2, n_source=16, starts=4) and config.starts == 1
+    with pytest.raises(TypeError, match=r"'config' must be an InferenceConfig, got int 5 "
+                                        r"\(steps are a keyword"):
+        Registrar(tiny_net(), None, 5)
+    with pytest.raises(TypeError, match=r"InferenceConfig has no field\(s\) \['inference_schedule'\]"):
+        Registrar(tiny_net(), inference_schedule="linear")
+
+
+def test_registrar_from_checkpoint_runs_its_cards_settings(tmp_path):
+    net = tiny_net()
+    card = {"name": "mine", "inference": InferenceConfig(steps=3, schedule="linear").to_card("val")}
+    save_checkpoint(tmp_path / "mine.pt", net, "dcp", DiffusionConfig(), card)
+    reg = Registrar.from_checkpoint(tmp_path / "mine.pt", starts=4)
+    assert reg.config == InferenceConfig(steps=3, schedule="linear", starts=4)
+    assert reg.schedule.name == "linear3" and reg.card == card
+    source, model = pair()
+    direct = Registrar(net, DiffusionConfig(), InferenceConfig(steps=3, schedule="linear", starts=4))
+    torch.testing.assert_close(reg(source, model), direct(source, model), rtol=0, atol=0)
 
 
 def test_registrar_rejects_bad_point_counts():
@@ -157,10 +183,10 @@ def test_model_cache_sees_a_changed_cloud_and_changed_weights():
     assert net.encodings == 3
 
 
-def test_model_cache_sees_weights_changed_without_a_version_bump():
-    """A fused Adam step and writes through ``.data`` leave the tensors' version counters as they
-    were; another network assigned to the registrar has counters of its own. The cache compares
-    the weights' values, so none of them reuses a stale encoding."""
+def test_model_cache_is_cleared_after_weights_changed_without_a_version_bump():
+    """Writes through ``.data`` (and a fused Adam step) leave the tensors' version counters as
+    they were: ``clear_cache()`` says the weights changed. Another network assigned to the
+    registrar is noticed by itself."""
     source, model = pair(B=1)
     reg = Registrar(tiny_net(), steps=2)
     reg(source, model)
@@ -168,6 +194,7 @@ def test_model_cache_sees_weights_changed_without_a_version_bump():
     with torch.no_grad():
         for p, q in zip(reg.net.parameters(), fresh.parameters(), strict=True):
             p.data.copy_(q)  # no version bump
+    reg.clear_cache()
     assert torch.equal(reg(source, model), Registrar(fresh.eval(), steps=2)(source, model))
     torch.manual_seed(5)
     reg.net = build_surrogate("dcp", **TINY_DCP).eval()  # another network, same architecture

@@ -1,5 +1,6 @@
-"""Tests for ``minireg.lie``: oracles (float64 ``matrix_exp``, naive loops, quaternion products),
-properties (round trips, group identities) and the accuracy buckets of the foundation issue.
+"""Tests for ``minireg.lie`` (and ``minireg.lie_checks``, ``minireg.lie_sampling``): oracles
+(float64 ``matrix_exp``, naive loops, quaternion products), properties (round trips, group
+identities) and the accuracy buckets of the foundation issue.
 
 Twists are translation first, ``xi = (rho, phi)``. Accuracy is the max absolute entry error over
 ``N_PER_BUCKET`` samples per bucket of rotation angle; ``tests/benchmarks/bench_lie.py`` runs the
@@ -13,6 +14,8 @@ import pytest
 import torch
 
 from minireg import lie
+from minireg.lie_checks import check_se3, check_so3, is_rotation
+from minireg.lie_sampling import random_se3, random_so3
 
 N_PER_BUCKET = 10_000
 TOL32 = 2e-6  # the issue's float32 accuracy requirement (max abs error)
@@ -174,7 +177,7 @@ def test_log_at_exactly_pi_up_to_sign(dtype, tol):
 
 
 def test_so3_log_angle_never_exceeds_pi():
-    R = lie.random_so3(N_PER_BUCKET, torch.Generator().manual_seed(7), dtype=torch.float64)
+    R = random_so3(N_PER_BUCKET, torch.Generator().manual_seed(7), dtype=torch.float64)
     assert lie.so3_log(R).norm(dim=-1).max().item() <= math.pi + 1e-12
 
 
@@ -183,7 +186,7 @@ def test_exp_of_large_angles(theta):
     """Angles past 2 pi (e.g. from an unbounded network output) still give rotations."""
     xi = fixed_angle_xi(theta, torch.float32, n=100)
     H = lie.se3_exp(xi)
-    lie.check_se3(H, "H", atol=1e-5)
+    check_se3(H, "H", atol=1e-5)
     assert max_err(H, exp_oracle(xi)) <= 1e-6 * theta
     assert max_err(lie.se3_exp(lie.se3_log(H)), H) <= TOL32 * theta
 
@@ -268,8 +271,8 @@ def test_exp_jacobian_at_zero_is_the_generators():
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-5), (torch.float64, 1e-12)])
 def test_inverse(dtype, tol):
-    H = lie.random_se3(1000, trans_scale=2.0, generator=torch.Generator().manual_seed(10),
-                       dtype=dtype)
+    H = random_se3(1000, trans_scale=2.0, generator=torch.Generator().manual_seed(10),
+                   dtype=dtype)
     eye = torch.eye(4, dtype=dtype).expand_as(H)
     Hinv = lie.se3_inverse(H)
     assert max_err(H @ Hinv, eye) <= tol and max_err(Hinv @ H, eye) <= tol
@@ -340,9 +343,9 @@ def test_interpolate_stays_on_the_screw_path():
 
 def test_random_so3_is_haar():
     n = 20_000
-    R = lie.random_so3(n, torch.Generator().manual_seed(19), dtype=torch.float64)
+    R = random_so3(n, torch.Generator().manual_seed(19), dtype=torch.float64)
     assert R.shape == (n, 3, 3) and R.dtype == torch.float64
-    lie.check_so3(R, "R", atol=1e-12)
+    check_so3(R, "R", atol=1e-12)
     assert R.mean(0).abs().max().item() < 5 * math.sqrt(1 / 3 / n)  # E[R] = 0 for Haar
     # The angle of a Haar rotation has CDF (theta - sin theta) / pi; Kolmogorov-Smirnov at 1%.
     theta = torch.arccos(((R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)).sort()[0]
@@ -353,17 +356,17 @@ def test_random_so3_is_haar():
 
 
 def test_random_so3_and_se3_seeded_and_typed():
-    a = lie.random_so3(10, torch.Generator().manual_seed(20))
-    b = lie.random_so3(10, torch.Generator().manual_seed(20))
+    a = random_so3(10, torch.Generator().manual_seed(20))
+    b = random_so3(10, torch.Generator().manual_seed(20))
     assert torch.equal(a, b) and a.dtype == torch.float32
-    lie.check_so3(a, "a")
-    H = lie.random_se3(20_000, trans_scale=0.3, generator=torch.Generator().manual_seed(21),
-                       dtype=torch.float64)
+    check_so3(a, "a")
+    H = random_se3(20_000, trans_scale=0.3, generator=torch.Generator().manual_seed(21),
+                   dtype=torch.float64)
     assert H.shape == (20_000, 4, 4) and H.dtype == torch.float64
-    lie.check_se3(H, "H", atol=1e-12)
+    check_se3(H, "H", atol=1e-12)
     assert abs(H[:, :3, 3].std().item() - 0.3) < 0.01
-    assert torch.equal(lie.random_se3(3, generator=torch.Generator().manual_seed(1)),
-                       lie.random_se3(3, generator=torch.Generator().manual_seed(1)))
+    assert torch.equal(random_se3(3, generator=torch.Generator().manual_seed(1)),
+                       random_se3(3, generator=torch.Generator().manual_seed(1)))
 
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-6), (torch.float64, 1e-13)])
@@ -385,7 +388,7 @@ def test_quaternion_round_trips(dtype, tol):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_transform_points_against_loop(dtype):
     g = torch.Generator().manual_seed(23)
-    H = lie.random_se3(3, generator=g, dtype=dtype)
+    H = random_se3(3, generator=g, dtype=dtype)
     X = torch.randn(3, 7, 3, generator=g, dtype=torch.float64).to(dtype)
     Y = lie.transform_points(H, X)
     assert Y.shape == (3, 7, 3) and Y.dtype == dtype
@@ -456,8 +459,8 @@ def test_batch_shape_dtype_device(dtype, device):
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_samplers_dtype_device(dtype, device):
-    R = lie.random_so3(4, dtype=dtype, device=device)
-    H = lie.random_se3(4, dtype=dtype, device=device)
+    R = random_so3(4, dtype=dtype, device=device)
+    H = random_se3(4, dtype=dtype, device=device)
     assert R.shape == (4, 3, 3) and H.shape == (4, 4, 4)
     for t in (R, H):
         assert t.dtype == dtype and t.device.type == device
@@ -505,40 +508,40 @@ def test_non_tensor_input_raises_type_error():
 
 
 def test_check_se3_and_so3():
-    H = lie.random_se3(6, generator=torch.Generator().manual_seed(28)).reshape(2, 3, 4, 4)
-    assert lie.check_se3(H, "H0") is H
-    assert lie.check_so3(H[..., :3, :3], "R") is not None
+    H = random_se3(6, generator=torch.Generator().manual_seed(28)).reshape(2, 3, 4, 4)
+    assert check_se3(H, "H0") is H
+    assert check_so3(H[..., :3, :3], "R") is not None
     with pytest.raises(ValueError, match=r"check_se3: argument 'pose' must have shape"):
-        lie.check_se3(torch.eye(3), "pose")
+        check_se3(torch.eye(3), "pose")
     with pytest.raises(ValueError, match=r"'R_gt'.*\(4, 4\)"):
-        lie.check_so3(torch.eye(4), "R_gt")
+        check_so3(torch.eye(4), "R_gt")
 
     bad = H.clone()
     bad[1, 2, 0, 3] = float("nan")
     with pytest.raises(ValueError, match=r"'H0' has non-finite entries.*\[1, 2\]"):
-        lie.check_se3(bad, "H0")
+        check_se3(bad, "H0")
     bad = H.clone()
     bad[0, 1, 0, 0] = float("inf")
     with pytest.raises(ValueError, match="'H0.*non-finite"):
-        lie.check_se3(bad, "H0")
+        check_se3(bad, "H0")
     with pytest.raises(ValueError, match="'R' has non-finite"):
-        lie.check_so3(bad[..., :3, :3], "R")
+        check_so3(bad[..., :3, :3], "R")
 
     scaled = H.clone()
     scaled[1, 0, :3, :3] *= 1.01  # not orthonormal
     with pytest.raises(ValueError, match=r"'H0\[\.\.\., :3, :3\]' is not a rotation at flat batch"
                                          r" index 3"):
-        lie.check_se3(scaled, "H0")
+        check_se3(scaled, "H0")
     reflection = H[..., :3, :3].clone()
     reflection[0, 0, :, 0] *= -1  # orthonormal, det = -1
     with pytest.raises(ValueError, match=r"'R' is not a rotation.*det = -1"):
-        lie.check_so3(reflection, "R")
+        check_so3(reflection, "R")
     bottom = H.clone()
     bottom[0, 0, 3, 0] = 0.5
     with pytest.raises(ValueError, match="'H0' has a bottom row"):
-        lie.check_se3(bottom, "H0")
+        check_se3(bottom, "H0")
     # A float32 rotation rounded from float64 passes the default tolerance.
-    lie.check_so3(lie.random_so3(100, dtype=torch.float64).float(), "R")
+    check_so3(random_so3(100, dtype=torch.float64).float(), "R")
 
 
 def test_constants_first_made_in_inference_mode_still_allow_gradients():
@@ -579,25 +582,25 @@ def test_half_precision_is_finite_and_matches_float32(dtype):
 
 
 def test_is_rotation():
-    R = lie.random_so3(5, torch.Generator().manual_seed(30), dtype=torch.float64)
-    assert lie.is_rotation(R).tolist() == [True] * 5
-    assert lie.is_rotation(R.float()).all() and lie.is_rotation(torch.eye(3)).shape == ()
+    R = random_so3(5, torch.Generator().manual_seed(30), dtype=torch.float64)
+    assert is_rotation(R).tolist() == [True] * 5
+    assert is_rotation(R.float()).all() and is_rotation(torch.eye(3)).shape == ()
     flip = torch.diag(torch.tensor([1.0, 1.0, -1.0]))
     bad = torch.stack([2 * torch.eye(3), flip, 1.01 * torch.eye(3), torch.zeros(3, 3),
                        torch.full((3, 3), math.nan), torch.eye(3).index_fill(0, torch.tensor([1]),
                                                                             math.inf)])
-    assert lie.is_rotation(bad).tolist() == [False] * 6
-    assert lie.is_rotation(1.01 * torch.eye(3), atol=0.03)  # the tolerance is the caller's
-    assert lie.is_rotation(R.reshape(5, 1, 3, 3).half()).shape == (5, 1)  # no det kernel in half
+    assert is_rotation(bad).tolist() == [False] * 6
+    assert is_rotation(1.01 * torch.eye(3), atol=0.03)  # the tolerance is the caller's
+    assert is_rotation(R.reshape(5, 1, 3, 3).half()).shape == (5, 1)  # no det kernel in half
     torch.testing.assert_close(lie.so3_log(flip), torch.zeros(3))  # so3_log does not validate
     with pytest.raises(ValueError, match=r"is_rotation: argument 'R'.*\(4, 4\)"):
-        lie.is_rotation(torch.eye(4))
+        is_rotation(torch.eye(4))
     with pytest.raises(TypeError, match="rotmat_to_quat: argument 'R'"):
         lie.rotmat_to_quat([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]])
 
 
 def test_se3_from_rt_torch_and_numpy():
-    R = lie.random_so3(2, torch.Generator().manual_seed(31), dtype=torch.float64).requires_grad_()
+    R = random_so3(2, torch.Generator().manual_seed(31), dtype=torch.float64).requires_grad_()
     t = torch.tensor([[0.1, 0.2, 0.3], [-1.0, 0.0, 2.0]], dtype=torch.float64)
     H = lie.se3_from_rt(R, t)
     assert H.shape == (2, 4, 4) and H.dtype == torch.float64

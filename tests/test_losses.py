@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from minireg.diffusion import q_sample
-from minireg.lie import random_se3, se3_exp, se3_inverse, se3_log, transform_points
+from minireg.lie import se3_exp, se3_inverse, se3_log, transform_points
+from minireg.lie_sampling import random_se3
 from minireg.losses import correspondence_loss, denoising_matching_loss, surrogate_l1_loss
 from minireg.schedules import cosine_schedule
 

@@ -10,7 +10,8 @@ from minireg import baselines
 from minireg.baselines import ClassicalMethod, classical_methods
 from minireg.evaluate import evaluate
 from minireg.inference import Registrar
-from minireg.lie import random_se3, se3_inverse, transform_points
+from minireg.lie import se3_inverse, transform_points
+from minireg.lie_sampling import random_se3
 from minireg.methods import RegistrationMethod
 from minireg.nets import build_surrogate
 

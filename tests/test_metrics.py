@@ -1,4 +1,5 @@
-"""Tests for minireg.metrics: hand-made poses with known errors, mAP edge cases, frames, ADD(-S)."""
+"""Tests for minireg.metrics: hand-made poses with known errors, mAP edge cases, frames, ADD(-S);
+and the metrics registry of minireg.results."""
 
 import math
 
@@ -7,10 +8,9 @@ import pytest
 import torch
 
 from minireg import frames
-from minireg.lie import random_se3, random_so3, se3_exp, se3_inverse, so3_exp
+from minireg.lie import se3_exp, se3_inverse, so3_exp
+from minireg.lie_sampling import random_se3, random_so3
 from minireg.metrics import (
-    METRICS,
-    Metric,
     PoseErrors,
     add_error,
     map_at,
@@ -19,9 +19,9 @@ from minireg.metrics import (
     pose_errors,
     rotation_error_axis,
     rotation_error_deg,
-    summary_metrics,
     translation_error_cm,
 )
+from minireg.results import METRICS, Metric, _registry, summary_metrics
 
 DTYPES = (torch.float32, torch.float64)
 
@@ -384,7 +384,7 @@ def test_paired_bootstrap_counts_and_interval():
         paired_bootstrap(a, b[:3], 5)
 
 
-# ---- the metrics registry ------------------------------------------------------------------------
+# ---- the metrics registry (minireg.results) ------------------------------------------------------
 
 def test_registry_and_pose_errors_name_the_same_fields():
     pose_fields = [f for f in PoseErrors.__dataclass_fields__ if f != "valid"]
@@ -427,7 +427,6 @@ def test_bad_registry_entries_name_the_metric():
         Metric("chamfer_cm", "cm", "below", "chamfer_{thr:g}cm")
     with pytest.raises(ValueError, match="Metric 'chamfer_cm': a 'below' metric needs .* key"):
         Metric("chamfer_cm", "cm", "below", "chamfer_cm", (1, 2))
-    from minireg.metrics import _registry
     with pytest.raises(ValueError, match=r"field\(s\) \['re_deg'\] registered more than once"):
         _registry(METRICS["re_deg"], METRICS["te_cm"], METRICS["re_deg"])
     with pytest.raises(ValueError, match="te_field must be one of .*got 'te_mm'"):

@@ -1,13 +1,17 @@
 """Tests for minireg.nets: shared pieces against oracles, then both surrogate networks."""
 
 import json
+import re
 import warnings
 
 import pytest
 import torch
 from torch import nn
 
-from minireg.lie import check_se3, random_se3, se3_inverse, so3_exp, transform_points
+from minireg.geometry import weighted_procrustes
+from minireg.lie import se3_inverse, so3_exp, transform_points
+from minireg.lie_checks import check_se3
+from minireg.lie_sampling import random_se3
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import DCP, RPMNet, build_surrogate
 from minireg.nets import common as nets_common
@@ -21,14 +25,12 @@ from minireg.nets.common import (
     neighbour_max,
     point_pair_features,
     ppf_histograms,
-    weighted_procrustes,
 )
 from minireg.nets.sinkhorn import sinkhorn_match
 
 NETS = ["dcp", "rpmnet"]
 #: Networks whose matching features a rigid motion of either cloud leaves unchanged.
-INVARIANT = [("dcp", {"features": "ppf"}), ("dcp", {"features": "hist"}),
-             ("rpmnet", {"features": "ppf"})]
+INVARIANT = [("dcp", {"features": "hist"})]
 
 
 #: Every surrogate, and the RPMNet variant with attention (``context_heads``).
@@ -225,7 +227,7 @@ def test_point_pair_features_are_invariant_and_offsets_rotate():
 
 
 @pytest.mark.parametrize(("name", "kwargs"), [("dcp", {}), ("dcp", {"dynamic_graph": True}),
-                                            ("dcp", {"features": "ppf+xyz"}), *INVARIANT,
+                                            ("dcp", {"features": "hist+xyz"}), *INVARIANT,
                                             ("rpmnet", {}), ("rpmnet", {"radius": None}),
                                             ("rpmnet", {"features": "hist+xyz"})])
 def test_forward_shapes_dtype_and_proper_se3(name, kwargs):
@@ -295,7 +297,7 @@ def test_ppf_features_make_the_prediction_equivariant(name, kwargs):
 
 def test_xyz_features_are_not_rotation_invariant():
     source, model, _ = make_pairs(B=1)
-    net = small_net("dcp", features="ppf+xyz").eval()
+    net = small_net("dcp", features="hist+xyz").eval()
     R = so3_exp(torch.tensor([[0.0, 0.0, 2.0]]))
     with torch.no_grad():
         H, H_moved = net(source, model), net(source @ R.transpose(-1, -2), model)
@@ -317,8 +319,7 @@ def test_model_cache_of_distinct_objects_serves_their_pairs(name, kwargs):
 
 
 @pytest.mark.parametrize(("name", "features"), [("dcp", "xyz"), ("dcp", "hist"), ("dcp", "hist+xyz"),
-                                              ("rpmnet", "ppf+xyz"), ("rpmnet", "ppf"),
-                                              ("rpmnet", "hist+xyz")])
+                                              ("rpmnet", "ppf+xyz"), ("rpmnet", "hist+xyz")])
 def test_model_radius_makes_the_size_of_an_object_invisible(name, features):
     """With ``model_radius``, both clouds scaled by ``s`` give the same rotation and ``s`` times the
     translation: every object is seen at one size. Without it, inputs with coordinates change
@@ -345,13 +346,17 @@ def test_model_radius_makes_the_size_of_an_object_invisible(name, features):
 
 @pytest.mark.parametrize("name", NETS)
 def test_model_radius_config_and_bad_values(name):
-    assert "model_radius" not in small_net(name).config()  # older checkpoints' configs unchanged
+    assert small_net(name).config()["model_radius"] is None  # every argument, defaults too
     assert small_net(name, model_radius=0.1).config()["model_radius"] == 0.1
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="model_radius"):
             small_net(name, model_radius=bad)
-    with pytest.raises(ValueError, match="'ppf'"):
-        small_net("dcp", features="ppf", model_radius=0.1)
+
+
+@pytest.mark.parametrize(("name", "dropped"), [("dcp", "ppf"), ("dcp", "ppf+xyz"), ("rpmnet", "ppf")])
+def test_feature_modes_that_were_dropped_are_named(name, dropped):
+    with pytest.raises(ValueError, match=f"'features' must be one of .*, got '{re.escape(dropped)}'"):
+        small_net(name, features=dropped)
 
 
 def test_unsigned_ppf_ignore_the_signs_of_the_normals():
@@ -393,10 +398,10 @@ def test_bad_features_are_named():
         RPMNet(feat_dim=32, context_heads=3)
 
 
-def test_rpmnet_without_attention_keeps_its_config_and_weights():
-    """``context_heads=0`` adds no key and no parameter: the shipped checkpoints load as before."""
+def test_rpmnet_without_attention_has_no_attention_weights():
+    """``context_heads=0`` adds no parameter (the config records every argument, 0 too)."""
     plain, attended = small_net("rpmnet"), small_net("rpmnet", context_heads=2)
-    assert "context_heads" not in plain.config() and attended.config()["context_heads"] == 2
+    assert plain.config()["context_heads"] == 0 and attended.config()["context_heads"] == 2
     assert not any(n.startswith("context.") for n, _ in plain.named_parameters())
     assert any(n.startswith("context.") for n, _ in attended.named_parameters())
 
@@ -421,9 +426,9 @@ def test_with_options_changes_a_weightless_option_and_keeps_the_weights():
 
 def test_rpmnet_inner_iterations_inside_the_reverse_process():
     """``num_iter_reverse`` (a per-checkpoint setting) replaces ``num_iter_train`` inside a
-    several-step reverse process only; without it the config has no such key."""
+    several-step reverse process only; without it (None) ``num_iter_train`` runs."""
     default, chosen = RPMNet(num_iter_train=2), RPMNet(num_iter_train=2, num_iter_reverse=3)
-    assert "num_iter_reverse" not in default.config()
+    assert default.config()["num_iter_reverse"] is None
     assert RPMNet(**chosen.config()).config() == chosen.config()
     assert default.reverse_kwargs(5) == {"num_iter": 2} and chosen.reverse_kwargs(5) == {"num_iter": 3}
     assert default.reverse_kwargs(1) == chosen.reverse_kwargs(1) == {}  # one call: num_iter_eval

@@ -10,7 +10,9 @@ import torch
 from minireg import recipes
 from minireg.checkpoint import CHECKPOINT_DIR, checkpoint_path, load_checkpoint
 from minireg.cli import main
-from minireg.lie import random_se3, transform_points
+from minireg.inference_config import InferenceConfig
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.nets import build_surrogate
 from minireg.train import train
 
@@ -57,8 +59,9 @@ def test_a_recipe_agrees_with_the_stages_its_card_records(name):
     net = build_surrogate(config.surrogate, **config.net_kwargs)
     net = net.with_options(**recipe.export.get("net_options", {}))
     assert net.config() == card["net_config"]
-    assert (card.get("inference_schedule") or {}).get("kind") == \
-        recipe.export.get("inference_schedule")
+    trained = {"mode": config.mode, "points": recipe.points}
+    expected = InferenceConfig.from_training(trained, config.diffusion)
+    assert InferenceConfig.from_card(card) == expected.replace(**recipe.export.get("inference", {}))
 
 
 @pytest.mark.parametrize("name", list(recipes.RECIPES))

@@ -3,11 +3,12 @@
 import pytest
 import torch
 
+from minireg.geometry import weighted_procrustes
 from minireg.inference import Registrar
-from minireg.lie import random_se3, se3_inverse, so3_exp, transform_points
+from minireg.lie import se3_inverse, so3_exp, transform_points
+from minireg.lie_sampling import random_se3
 from minireg.metrics import rotation_error_deg
 from minireg.nets import build_surrogate
-from minireg.nets.common import weighted_procrustes
 from minireg.starts import STARTS, fit_error, start_rotations
 
 pytestmark = pytest.mark.usefixtures("one_thread")

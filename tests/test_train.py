@@ -12,9 +12,11 @@ import torch
 
 from minireg.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 from minireg.diffusion import DiffusionConfig
-from minireg.experiments import card_points, shipped_methods
+from minireg.experiments import shipped_methods
 from minireg.inference import Registrar
-from minireg.lie import random_se3, transform_points
+from minireg.inference_config import InferenceConfig
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import RPMNet, build_surrogate
 from minireg.schedules import cosine_schedule
@@ -159,9 +161,10 @@ def test_a_run_cut_inside_an_epoch_resumes_where_it_was(tmp_path):
     assert (state["epoch"], state["batch"]) == (1, 2)
     resumed, log = train(cfg, _object_samples(8), out_dir=tmp_path, resume=True, progress=False,
                          device="cpu")
-    # epoch 2's first two batches, trained before the cut, are logged as restored
-    assert [(e["epoch"], e["pairs"], e.get("restored", False)) for e in log["epochs"]] == \
-        [(1, 8, False), (2, 4, True), (2, 4, False)]
+    # epoch 2's first two batches, trained before the cut, were logged by the save itself
+    assert [(e["epoch"], e["pairs"], e["complete"]) for e in log["epochs"]] == \
+        [(1, 8, True), (2, 4, False), (2, 4, True)]
+    assert all(e["loss"] is not None for e in log["epochs"])
     torch.testing.assert_close(_weights(resumed), _weights(whole), atol=1e-6, rtol=0)
 
 
@@ -206,20 +209,22 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     assert reg(src[0], mdl[0]).shape == (4, 4) and reg(src, mdl).shape == (2, 4, 4)
 
 
-def test_card_points_prefer_the_inference_points():
-    trained = {"points": {"n_source": 256, "n_model": 512}}
-    assert card_points(trained) == {"n_source": 256, "n_model": 512}
-    chosen = {**trained, "inference_points": {"n_source": 512, "n_model": 1024, "note": "val"}}
-    assert card_points(chosen) == {"n_source": 512, "n_model": 1024}
-    assert card_points({}) == {"n_source": None, "n_model": None}  # all points
+def test_a_card_without_inference_settings_runs_as_it_trained():
+    trained = {"mode": "diffusion", "points": {"n_source": 256, "n_model": 512}}
+    config = InferenceConfig.from_card(trained, DiffusionConfig(inference_steps=3))
+    assert (config.steps, config.n_source, config.n_model) == (3, 256, 512)
+    assert InferenceConfig.from_card({"mode": "plain"}).steps == 1  # one call
+    chosen = {**trained, "inference": {"steps": 5, "n_source": 512, "n_model": 1024, "note": "val"}}
+    assert InferenceConfig.from_card(chosen) == InferenceConfig(n_source=512, n_model=1024)
 
 
 @pytest.mark.skipif(not (CHECKPOINT_DIR / "rpmnet.pt").exists(), reason="checkpoints not shipped")
-def test_shipped_rows_use_their_cards_points():
+def test_shipped_rows_use_their_cards_settings():
     methods, _ = shipped_methods(["DCP", "RPMNet"])
     for row, ckpt in (("DCP", "dcp"), ("RPMNet", "rpmnet")):
         card = json.loads((CHECKPOINT_DIR / f"{ckpt}.json").read_text())
-        assert (methods[row].n_source, methods[row].n_model) == tuple(card_points(card).values())
+        assert methods[row].config == InferenceConfig.from_card(card)
+    assert (methods["RPMNet"].config.n_source, methods["RPMNet"].config.n_model) == (512, 1024)
 
 
 def test_unknown_checkpoint_names_the_shipped_ones():
@@ -334,7 +339,7 @@ def test_match_weight_needs_a_surrogate_that_returns_matches(monkeypatch):
 
 def test_rpmnet_returns_normalised_log_matches_and_trains_with_them():
     torch.manual_seed(0)
-    net = build_surrogate("rpmnet", k=8, feat_dim=8, annealing_channels=[8, 16], features="ppf")
+    net = build_surrogate("rpmnet", k=8, feat_dim=8, annealing_channels=[8, 16], features="hist+xyz")
     batch = collate(_object_samples(4))
     H = net(batch["source"], batch["model"])
     H2, log_matches = net(batch["source"], batch["model"], return_matches=True)
@@ -387,25 +392,36 @@ def test_a_new_run_refuses_a_folder_that_holds_another_run(tmp_path):
         train(cfg, _samples(4), out_dir=tmp_path, resume=True, progress=False, device="cpu")
 
 
-def test_batches_restored_from_a_periodic_save_are_counted_once(tmp_path):
-    """A run killed after a mid-epoch periodic save left no log entry for those batches; the
-    resume logs them (they are in the weights), while a stop's own entry is not counted twice."""
-    samples = _object_samples(8)
-    cfg = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
-                      max_minutes=1e-9)  # stops (and logs) after the first batch
-    train(cfg, samples, out_dir=tmp_path, progress=False, device="cpu")
+def test_a_periodic_save_logs_its_part_of_the_epoch(tmp_path, monkeypatch):
+    """A run killed after a mid-epoch periodic save resumes from a state whose log already counts
+    the saved batches (they are in the weights): the resume logs only the rest."""
+    import minireg.train as training
+
+    class Killed(Exception):
+        pass
+
+    inputs, calls = training.training_inputs, []
+
+    def killed_in_batch_3(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise Killed
+        return inputs(*args)
+
+    samples = _object_samples(8)  # 4 batches of 2 per epoch
+    saving = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP,
+                         checkpoint_minutes=1e-9)
+    monkeypatch.setattr(training, "training_inputs", killed_in_batch_3)
+    with pytest.raises(Killed):
+        train(saving, samples, out_dir=tmp_path, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
-    # as a kill after a periodic save: no entry for the epoch, and none of its batches logged
-    stopped = dict(state, log={**state["log"], "epochs": []}, logged_batches=0)
-    killed = tmp_path / "killed"
-    killed.mkdir()
-    torch.save(stopped, killed / "last.pt")
-    full = TrainConfig(surrogate="dcp", epochs=2, batch_size=2, net_kwargs=TINY_DCP)
-    for folder in (tmp_path, killed):
-        _, log = train(full, samples, out_dir=folder, resume=True, progress=False, device="cpu")
-        assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
-        assert [e["complete"] for e in log["epochs"]] == [False, True, True]
-    assert log["epochs"][0]["restored"] and log["epochs"][0]["loss"] is None
+    assert (state["epoch"], state["batch"]) == (0, 2)
+    assert [(e["pairs"], e["complete"]) for e in state["log"]["epochs"]] == [(4, False)]
+    assert json.loads((tmp_path / "log.json").read_text()) == state["log"]
+    monkeypatch.setattr(training, "training_inputs", inputs)
+    _, log = train(saving, samples, out_dir=tmp_path, resume=True, progress=False, device="cpu")
+    assert [(e["epoch"], e["pairs"], e["complete"]) for e in log["epochs"]] == \
+        [(1, 4, False), (1, 4, True), (2, 8, True)]
 
 
 def test_a_stop_then_a_periodic_save_then_a_kill_logs_every_batch_once(tmp_path, monkeypatch):
@@ -435,7 +451,8 @@ def test_a_stop_then_a_periodic_save_then_a_kill_logs_every_batch_once(tmp_path,
     with pytest.raises(Killed):
         train(saving, samples, out_dir=tmp_path, resume=True, progress=False, device="cpu")
     state = torch.load(tmp_path / "last.pt", weights_only=False)
-    assert (state["epoch"], state["batch"], state["logged_batches"]) == (0, 3, 1)
+    assert (state["epoch"], state["batch"]) == (0, 3)
+    assert [e["pairs"] for e in state["log"]["epochs"]] == [2, 4]  # the stop's batch, then 2-3
     monkeypatch.setattr(training, "training_inputs", inputs)
     _, log = train(saving, samples, out_dir=tmp_path, resume=True, progress=False, device="cpu")
     assert sum(e["pairs"] for e in log["epochs"]) == 2 * len(samples)  # every pair twice
@@ -462,7 +479,7 @@ def test_a_mid_epoch_state_resumes_only_with_its_number_of_processes(tmp_path):
 
 
 def test_noise_streams_per_rank_and_resume_point():
-    from minireg.train import noise_generator
+    from minireg.training_run import noise_generator
 
     def draws(*args):
         return torch.rand(5, generator=noise_generator(*args)).tolist()
@@ -539,10 +556,6 @@ def test_a_run_state_loads_as_a_checkpoint_of_its_weights(tmp_path):
     assert card["run_state"]["log"]["epochs"] == first["log"]["epochs"]
     for name, value in first["state_dict"].items():
         assert torch.equal(loaded.state_dict()[name], value), name
-    # states written before the log held str(torch.__version__) hold a TorchVersion: still read
-    first["log"]["torch"] = torch.__version__
-    torch.save(first, tmp_path / "older.pt")
-    assert load_checkpoint(tmp_path / "older.pt")[2]["run_state"]["epoch"] == 1
     del first["log"]["config"]
     torch.save(first, tmp_path / "no_config.pt")
     with pytest.raises(ValueError, match=r"no_config\.pt is a training run state whose log has no"):

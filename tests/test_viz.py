@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from minireg import viz
+from minireg import scene, viz
 from minireg.lie import so3_log
 from minireg.schedules import cosine_schedule, linear_schedule
 
@@ -78,7 +78,7 @@ def test_curves_and_error_plots():
 
 def test_meshcat_html_is_self_contained_and_leaves_no_server():
     g = torch.Generator().manual_seed(3)
-    page = viz.meshcat_html({"model": torch.randn(50, 3, generator=g),
+    page = scene.meshcat_html({"model": torch.randn(50, 3, generator=g),
                              "source": np.random.default_rng(0).normal(size=(30, 3))},
                             colors={"source": (1.0, 0.0, 0.0)})
     assert page.lstrip().lower().startswith("<!doctype html") or "<html" in page[:500].lower()
@@ -95,16 +95,16 @@ def test_meshcat_server_is_stopped_when_building_the_scene_fails(monkeypatch):
 
     monkeypatch.setattr(mg, "PointCloud", broken)
     with pytest.raises(RuntimeError, match="boom"):
-        viz.meshcat_html({"a": np.zeros((4, 3))})
+        scene.meshcat_html({"a": np.zeros((4, 3))})
     assert _meshcat_children() == []
     with pytest.raises(ValueError, match="'bad'"):  # validated before any server starts
-        viz.meshcat_html({"bad": np.zeros((4, 2))})
+        scene.meshcat_html({"bad": np.zeros((4, 2))})
 
 
 def test_show_html_wraps_the_page_in_an_iframe(monkeypatch):
     shown = []
     monkeypatch.setattr("IPython.display.display", lambda obj: shown.append(obj))
-    viz.show_html('<html><body title="a&b">x</body></html>', height=200)
+    scene.show_html('<html><body title="a&b">x</body></html>', height=200)
     frame = shown[0].data
     assert frame.startswith("<div><iframe srcdoc=") and "height: 200px" in frame
     assert "&quot;a&amp;b&quot;" in frame
@@ -129,51 +129,51 @@ def _camera_world(target, offset):
 
 def test_camera_placement_fits_the_points_in_the_field_of_view():
     pts = np.random.default_rng(4).uniform([-0.05, 0.10, 0.30], [0.10, 0.20, 0.35], size=(400, 3))
-    target, offset = viz.camera_placement(pts)
+    target, offset = scene.camera_placement(pts)
     np.testing.assert_allclose(target, (pts.min(0) + pts.max(0)) / 2)
     cam = _camera_world(target, offset)
     rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
     axis = (target - cam) / np.linalg.norm(target - cam)
     angles = np.arccos(np.clip(rays @ axis, -1, 1))
-    cone = np.arctan(np.tan(np.radians(viz.MESHCAT_FOV_DEG) / 2) / 1.15)
+    cone = np.arctan(np.tan(np.radians(scene.MESHCAT_FOV_DEG) / 2) / 1.15)
     assert angles.max() == pytest.approx(cone)   # every point in view, the widest on the edge
     assert np.linalg.norm(pts - cam, axis=1).min() > 0.02  # beyond the near plane
-    cam = _camera_world(*viz.camera_placement(pts, margin=2.0))  # further: the object spans half
+    cam = _camera_world(*scene.camera_placement(pts, margin=2.0))  # further: the object spans half
     rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
     widest = np.arccos(np.clip(rays @ ((target - cam) / np.linalg.norm(target - cam)), -1, 1)).max()
-    assert widest == pytest.approx(np.arctan(np.tan(np.radians(viz.MESHCAT_FOV_DEG) / 2) / 2))
+    assert widest == pytest.approx(np.arctan(np.tan(np.radians(scene.MESHCAT_FOV_DEG) / 2) / 2))
 
 
 def test_camera_placement_looks_from_elev_and_azim():
     pts = np.array([[-0.1, 0, 0], [0.1, 0, 0]])
     for elev, azim, world_dir in [(0, 90, [0, 1, 0]), (90, 0, [0, 0, 1]), (0, -90, [0, -1, 0])]:
-        target, offset = viz.camera_placement(pts, elev=elev, azim=azim)
+        target, offset = scene.camera_placement(pts, elev=elev, azim=azim)
         cam = _camera_world(target, offset)
         np.testing.assert_allclose(cam / np.linalg.norm(cam), world_dir, atol=1e-12)
-    _, offset = viz.camera_placement(pts, elev=0, azim=0)  # looking along the segment
+    _, offset = scene.camera_placement(pts, elev=0, azim=0)  # looking along the segment
     np.testing.assert_allclose(offset, [0.1 + 0.02, 0, 0])  # min_distance beyond its near end
-    target, offset = viz.camera_placement(np.array([[0.0, 0.0, 1.0]]), min_distance=0.05)
+    target, offset = scene.camera_placement(np.array([[0.0, 0.0, 1.0]]), min_distance=0.05)
     np.testing.assert_allclose(target, [0, 0, 1])
     assert np.linalg.norm(offset) == pytest.approx(0.05)
 
 
 def test_camera_placement_rejects_bad_points():
     with pytest.raises(ValueError, match="'points' must have shape"):
-        viz.camera_placement(np.zeros((5, 2)))
+        scene.camera_placement(np.zeros((5, 2)))
     with pytest.raises(ValueError, match="got 0 points"):
-        viz.camera_placement(np.zeros((0, 3)))
+        scene.camera_placement(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="1 are not finite"):
-        viz.camera_placement(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
+        scene.camera_placement(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
     with pytest.raises(ValueError, match="'margin'"):
-        viz.camera_placement(np.zeros((2, 3)), margin=0)
+        scene.camera_placement(np.zeros((2, 3)), margin=0)
 
 
 def test_meshcat_html_opens_framed_on_the_clouds():
     g = torch.Generator().manual_seed(5)
     clouds = {"model": 0.05 * torch.randn(60, 3, generator=g) + torch.tensor([0.3, 0.0, 0.1]),
               "source": 0.04 * torch.randn(40, 3, generator=g), "empty": np.zeros((0, 3))}
-    page = viz.meshcat_html(clouds)
-    target, offset = viz.camera_placement(np.concatenate([np.asarray(c) for c in clouds.values()]))
+    page = scene.meshcat_html(clouds)
+    target, offset = scene.camera_placement(np.concatenate([np.asarray(c) for c in clouds.values()]))
     commands = _page_commands(page)
     moves = [c for c in commands
              if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
@@ -192,15 +192,15 @@ def test_meshcat_html_opens_framed_on_the_clouds():
 def test_meshcat_html_rejects_bad_clouds_before_starting_a_server():
     good = np.zeros((4, 3))
     with pytest.raises(ValueError, match="cloud 'bad' has points that are not finite"):
-        viz.meshcat_html({"good": good, "bad": np.array([[0.0, np.inf, 0.0]])})
+        scene.meshcat_html({"good": good, "bad": np.array([[0.0, np.inf, 0.0]])})
     with pytest.raises(ValueError, match=r"every cloud is empty \(\['a', 'b'\]\)"):
-        viz.meshcat_html({"a": np.zeros((0, 3)), "b": torch.zeros(0, 3)})
+        scene.meshcat_html({"a": np.zeros((0, 3)), "b": torch.zeros(0, 3)})
     with pytest.raises(ValueError, match="a cloud that does not exist: 'sourse'"):
-        viz.meshcat_html({"model": good, "source": good}, colors={"sourse": (0.0, 0.0, 1.0)})
+        scene.meshcat_html({"model": good, "source": good}, colors={"sourse": (0.0, 0.0, 1.0)})
     with pytest.raises(ValueError, match="colour of cloud 'source' must be 3 numbers in"):
-        viz.meshcat_html({"model": good, "source": good}, colors={"source": (0.0, 0.0)})
+        scene.meshcat_html({"model": good, "source": good}, colors={"source": (0.0, 0.0)})
     with pytest.raises(ValueError, match="colour of cloud 'source' must be 3 numbers in"):
-        viz.meshcat_html({"model": good, "source": good}, colors={"source": (0, 0, 255)})
+        scene.meshcat_html({"model": good, "source": good}, colors={"source": (0, 0, 255)})
     assert _meshcat_children() == []
 
 
@@ -211,14 +211,14 @@ def test_meshcat_default_colours_skip_the_model_and_the_colours_given(monkeypatc
     monkeypatch.setattr(mg, "PointCloud",
                         lambda **kw: drawn.append(kw["color"][:, 0]) or real(**kw))
     pts, blue = np.zeros((3, 3)), (0.15, 0.45, 0.85)
-    viz.meshcat_html({"model": pts, "aligned": pts, "as_stored": pts}, colors={"as_stored": blue})
-    np.testing.assert_allclose(drawn, [viz.MODEL_COLOR, viz.SOURCE_COLOR, blue], atol=1e-6)
+    scene.meshcat_html({"model": pts, "aligned": pts, "as_stored": pts}, colors={"as_stored": blue})
+    np.testing.assert_allclose(drawn, [scene.MODEL_COLOR, scene.SOURCE_COLOR, blue], atol=1e-6)
     drawn.clear()  # the notebook 04 scene: its result cloud was green, not the red it promised
-    viz.meshcat_html({"model": pts, "start": pts, "registered": pts}, colors={"start": blue})
-    np.testing.assert_allclose(drawn, [viz.MODEL_COLOR, blue, viz.SOURCE_COLOR], atol=1e-6)
+    scene.meshcat_html({"model": pts, "start": pts, "registered": pts}, colors={"start": blue})
+    np.testing.assert_allclose(drawn, [scene.MODEL_COLOR, blue, scene.SOURCE_COLOR], atol=1e-6)
     drawn.clear()
-    viz.meshcat_html({"a": pts, "b": pts, "c": pts}, colors={"a": viz.SOURCE_COLOR})
-    np.testing.assert_allclose(drawn, [viz.SOURCE_COLOR, *viz.MESHCAT_PALETTE[1:3]], atol=1e-6)
+    scene.meshcat_html({"a": pts, "b": pts, "c": pts}, colors={"a": scene.SOURCE_COLOR})
+    np.testing.assert_allclose(drawn, [scene.SOURCE_COLOR, *scene.MESHCAT_PALETTE[1:3]], atol=1e-6)
     assert _meshcat_children() == []
 
 
@@ -243,7 +243,7 @@ def _trajectory_inputs(k=4):
 
 def test_meshcat_trajectory_html_animates_the_source_along_the_poses():
     source, model, poses = _trajectory_inputs(k=4)
-    page = viz.meshcat_trajectory_html(source, model, poses, seconds_per_pose=0.5, loop=False)
+    page = scene.meshcat_trajectory_html(source, model, poses, seconds_per_pose=0.5, loop=False)
     commands = _page_commands(page)
     (anim,) = [c for c in commands if c["type"] == "set_animation"]
     assert anim["options"] == {"play": True, "repetitions": 1}
@@ -261,7 +261,7 @@ def test_meshcat_trajectory_html_animates_the_source_along_the_poses():
     assert sorted(c["path"] for c in commands if c["type"] == "set_object") == [
         "/meshcat/model", "/meshcat/source"]
     moved = np.concatenate([source.numpy() @ h[:3, :3].T + h[:3, 3] for h in H])
-    target, _ = viz.camera_placement(np.concatenate([model.numpy(), moved]))  # every pose in view
+    target, _ = scene.camera_placement(np.concatenate([model.numpy(), moved]))  # every pose in view
     (camera,) = [c for c in commands
                  if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
     np.testing.assert_allclose(np.array(camera["matrix"]).reshape(4, 4).T[:3, 3], target, atol=1e-6)
@@ -270,7 +270,7 @@ def test_meshcat_trajectory_html_animates_the_source_along_the_poses():
 
 def test_meshcat_trajectory_html_loops_holding_the_last_pose():
     source, model, poses = _trajectory_inputs(k=3)
-    page = viz.meshcat_trajectory_html(source.float(), model.numpy(), poses.float())
+    page = scene.meshcat_trajectory_html(source.float(), model.numpy(), poses.float())
     (anim,) = [c for c in _page_commands(page) if c["type"] == "set_animation"]
     assert anim["options"]["repetitions"] == float("inf")
     (clip,) = anim["animations"]
@@ -299,7 +299,7 @@ def test_meshcat_trajectory_html_rejects_bad_input_before_starting_a_server():
     for change, message in cases:
         args = {"source": source, "model": model, "poses": poses, **change}
         with pytest.raises(ValueError, match=message):
-            viz.meshcat_trajectory_html(**args)
+            scene.meshcat_trajectory_html(**args)
     assert _meshcat_children() == []
 
 

@@ -8,7 +8,8 @@
   :mod:`.pair_clouds` (depth + mask -> source cloud, model sampling) and :mod:`.pair_cache`.
 * :mod:`.dataset` -- ``PairDataset``, a torch ``Dataset`` with pose-consistent augmentation.
 * :mod:`.datasets` -- the dataset registry: one ``DatasetEntry`` per dataset.
-* :mod:`.render` -- the ray-cast renderer; :mod:`.synthetic` -- the ``minireg-synth`` benchmark.
+* :mod:`.render` -- the ray-cast renderer; :mod:`.render_bop` -- its renders written as BOP
+  datasets; :mod:`.synthetic` -- the ``minireg-synth`` benchmark.
 * :mod:`.models` -- find (``bop_models_dir``) and load a BOP dataset's object models.
 * :mod:`.bop_synth` -- renders of the real TUD-L / LM models with real BOP pose statistics.
 * :mod:`.download` -- the download plans of TUD-L / LM / LM-O; :mod:`.fetch` -- one verified,
@@ -18,7 +19,8 @@
 from .bop_synth import ensure_bop_synth, load_bop_synth
 from .dataset import Augment, PairDataset
 from .models import bop_models_dir, load_bop_objects
-from .pairs import PairReport, PairSet, build_pairs
+from .pair_config import PairReport, PairSet
+from .pairs import build_pairs
 from .paths import data_dir
 from .synthetic import ensure_minireg_synth, load_minireg_synth
 

@@ -19,8 +19,8 @@ Every failure raises :class:`BopFormatError` naming the offending file.
 
 This module reads a dataset folder: :class:`BopPaths`, :func:`read_scene`, :func:`read_targets`.
 The file-format layer under it (units, JSON, poses, cameras, ``models_info.json``, PNGs, the
-writers; ``cam_R_m2c`` projected onto SO(3)) is :mod:`.bop_format`, whose public names are
-re-exported here (``bop.read_json``, ``bop.MM``, ``bop.BopFormatError``, ...).
+writers; ``cam_R_m2c`` projected onto SO(3)) is :mod:`.bop_format`: import those names from there
+(``bop_format.read_json``, ``bop_format.MM``, ``bop_format.BopFormatError``, ...).
 """
 
 from dataclasses import dataclass, field, replace
@@ -29,35 +29,16 @@ from pathlib import Path
 import numpy as np
 
 from .bop_format import (
-    MM,
-    ROT_EXACT,
-    ROT_TOL,
     BopFormatError,
     BopMissingFile,
-    ModelInfo,
-    _image_dict,
-    _pose_from_bop,
     camera_from_bop,
-    load_model_mesh,
-    pose_from_bop,
-    pose_to_bop,
-    read_camera_json,
-    read_depth_mm,
+    image_dict,
+    pose_and_deviation_from_bop,
     read_json,
-    read_mask,
-    read_models_info,
-    rotation_from_bop,
-    write_depth,
-    write_json,
-    write_mask,
 )
 
-__all__ = [  # this module's names and the re-exported ones of .bop_format
-    "MM", "ROT_EXACT", "ROT_TOL", "BopFormatError", "BopMissingFile", "BopPaths", "GtInstance",
-    "ModelInfo", "Scene", "Target", "camera_from_bop", "list_scene_ids", "load_model_mesh",
-    "pose_from_bop", "pose_to_bop", "read_camera_json", "read_depth_mm", "read_json", "read_mask",
-    "read_models_info", "read_scene", "read_targets", "rotation_from_bop", "write_depth",
-    "write_json", "write_mask"]
+__all__ = ["BopPaths", "GtInstance", "Scene", "Target", "list_scene_ids", "read_scene",
+           "read_targets"]
 
 
 @dataclass(frozen=True)
@@ -173,7 +154,7 @@ def _gt_instance(entry, inst_id, where):
         obj_id = int(entry["obj_id"])
     except (TypeError, ValueError):
         raise BopFormatError(f"{where}: malformed entry (obj_id {entry['obj_id']!r})") from None
-    T, deviation = _pose_from_bop(entry["cam_R_m2c"], entry["cam_t_m2c"], where)
+    T, deviation = pose_and_deviation_from_bop(entry["cam_R_m2c"], entry["cam_t_m2c"], where)
     return GtInstance(obj_id, inst_id, T, None, deviation)
 
 
@@ -205,12 +186,12 @@ def read_scene(paths, split, scene_id, need_info=False):
     sdir = paths.scene_dir(split, scene_id)
     gt_path, cam_path, info_path = (sdir / n for n in
                                     ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
-    gt_raw = _image_dict(read_json(gt_path), gt_path)
-    cam_raw = _image_dict(read_json(cam_path), cam_path)
+    gt_raw = image_dict(read_json(gt_path), gt_path)
+    cam_raw = image_dict(read_json(cam_path), cam_path)
     info_raw = {}
     has_info = need_info or info_path.exists()
     if has_info:
-        info_raw = _image_dict(read_json(info_path), info_path)
+        info_raw = image_dict(read_json(info_path), info_path)
     scene = Scene(scene_id, gt={}, has_info=has_info)
     for im_id, entries in gt_raw.items():
         if not isinstance(entries, list):

@@ -1,8 +1,9 @@
 """The BOP file format at the file boundary: units, JSON, poses, cameras, models and images.
 
-:mod:`.bop` reads a dataset folder (paths, scenes, targets) with these; it re-exports every public
-name here, so ``bop.read_json`` and friends work as before. Files store millimetres; everything
-returned here is in metres (poses, diameters, extents) except depth images, which stay in mm.
+:mod:`.bop` reads a dataset folder (paths, scenes, targets) with these; import them from here
+(``bop_format.read_json``, ``bop_format.MM``, ...), not from :mod:`.bop`. Files store
+millimetres; everything returned here is in metres (poses, diameters, extents) except depth
+images, which stay in mm.
 Every failure raises :class:`BopFormatError` naming the offending file.
 
 Released ``cam_R_m2c`` are not always orthonormal (TUD-L's have determinants up to 1.0115): a matrix
@@ -56,7 +57,7 @@ def read_json(path):
         raise BopFormatError(f"cannot parse {path}: {e}") from None
 
 
-def _image_dict(data, path):
+def image_dict(data, path):
     """A per-image JSON dict ``{"<im_id>": value}`` -> ``{im_id: value}``, validating the keys."""
     if not isinstance(data, dict):
         raise BopFormatError(f"{path}: expected an object keyed by image id, got {type(data).__name__}")
@@ -97,7 +98,7 @@ def rotation_from_bop(R_values, path="<pose>"):
     return R, deviation
 
 
-def _pose_from_bop(R_values, t_values_mm, path):
+def pose_and_deviation_from_bop(R_values, t_values_mm, path):
     """:func:`pose_from_bop` and the rotation's deviation (see :func:`rotation_from_bop`)."""
     R, deviation = rotation_from_bop(R_values, path)
     T = se3_from_rt(R, _floats(t_values_mm, 3, "cam_t_m2c", path) * MM)
@@ -110,7 +111,7 @@ def pose_from_bop(R_values, t_values_mm, path="<pose>"):
     """BOP ``cam_R_m2c`` (9, row-major) and ``cam_t_m2c`` (3, mm) -> ``cam_T_m2c`` (4, 4) metres.
 
     The rotation is validated and projected onto SO(3) by :func:`rotation_from_bop`."""
-    return _pose_from_bop(R_values, t_values_mm, path)[0]
+    return pose_and_deviation_from_bop(R_values, t_values_mm, path)[0]
 
 
 def pose_to_bop(cam_T_m2c):
@@ -164,7 +165,7 @@ def read_models_info(models_dir):
     """``models_info.json`` -> ``{obj_id: ModelInfo}`` (diameter and extents in metres)."""
     path = Path(models_dir) / "models_info.json"
     out = {}
-    for obj_id, row in _image_dict(read_json(path), path).items():
+    for obj_id, row in image_dict(read_json(path), path).items():
         try:
             diameter = float(row["diameter"]) * MM
             extents = tuple(float(row.get(f"size_{a}", math.nan)) * MM for a in "xyz")

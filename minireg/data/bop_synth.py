@@ -2,16 +2,16 @@
 
 The object models are BOP's own (a models folder found by :func:`.models.bop_models_dir`), copied
 byte-identically with their ids into the render's ``models/``, so a pair builder reads exactly what
-a BOP download has. Poses come from a :class:`.synthetic.ViewSphere` (TUD-L's real test poses:
+a BOP download has. Poses come from a :class:`.render.ViewSphere` (TUD-L's real test poses:
 rotations 81-180 degrees from the identity, camera 0.57-2.0 m, every azimuth, elevations -22..87
-degrees in the model frame), with :class:`.synthetic.Occluders` on some images.
+degrees in the model frame), with :class:`.render.Occluders` on some images.
 
 Splits: ``train`` (folder ``train_synt``, every instance, the training filters of
 :func:`.pairs.build_pairs`), ``val`` (folder ``val``, targets ``val_targets_bop19.json``) and
 ``test`` (folder ``test``, ``test_targets_bop19.json``); each split's images come from
-``image_rng(seed, split folder, scene, image)``, so the splits are independent draws. Val and test
-targets are the first ``targets_per_obj`` instances of each target object (image order) with
-``visib_fract >= min_target_visib``.
+``image_rng(seed, split folder, scene, image)`` (:mod:`.render_bop`), so the splits are independent
+draws. Val and test targets are the first ``targets_per_obj`` instances of each target object
+(image order) with ``visib_fract >= min_target_visib``.
 """
 
 import hashlib
@@ -20,23 +20,13 @@ import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from . import bop
+from . import bop_format
 from .models import bop_models_dir, load_bop_objects
 from .pairs import build_pairs
 from .paths import data_dir
-from .render import split_lock
-from .synthetic import (
-    TRAIN_SPLIT,
-    Camera,
-    Occluders,
-    SceneLayout,
-    SynthConfig,
-    ViewSphere,
-    config_meta,
-    write_camera,
-    write_models,
-    write_split,
-)
+from .render import Camera, Occluders, SceneLayout, SynthConfig, ViewSphere
+from .render_bop import split_lock, write_camera, write_models, write_split
+from .synthetic import TRAIN_SPLIT, config_meta
 
 SPLITS = {"train": TRAIN_SPLIT, TRAIN_SPLIT: TRAIN_SPLIT, "val": "val", "test": "test"}
 TARGETS = {"val": "val_targets_bop19.json", "test": "test_targets_bop19.json"}
@@ -138,7 +128,7 @@ def _models_fingerprint(models_dir, obj_ids):
     for n in names:
         path = Path(models_dir) / n
         if not path.is_file():
-            raise bop.BopMissingFile(f"missing model file: {path}")
+            raise bop_format.BopMissingFile(f"missing model file: {path}")
         out[n] = hashlib.sha256(path.read_bytes()).hexdigest()
     return out
 
@@ -160,7 +150,7 @@ def _render(spec, root, sdir, models_dir, fingerprint, progress):
     models_stamp = root / "models.minireg.json"  # pair caches are keyed on models_info.json
     if not models_stamp.exists() or json.loads(models_stamp.read_text()) != fingerprint:
         write_models(root, objects)
-        bop.write_json(models_stamp, fingerprint)
+        bop_format.write_json(models_stamp, fingerprint)
     n_scenes, n_images = spec.size(sdir)
     scene_objects = None
     if spec.one_object_per_scene:
@@ -176,7 +166,7 @@ def _render(spec, root, sdir, models_dir, fingerprint, progress):
         if short := {o: n for o, n in counts.items() if n < spec.targets_per_obj}:
             warnings.warn(f"{spec.name} {sdir}: objects {short} have fewer than "
                           f"{spec.targets_per_obj} targets (render more images)", stacklevel=3)
-        bop.write_json(root / TARGETS[sdir], targets)
+        bop_format.write_json(root / TARGETS[sdir], targets)
 
 
 def ensure_bop_synth(name, split="test", models_dir=None, progress=True, root=None):
@@ -202,7 +192,7 @@ def ensure_bop_synth(name, split="test", models_dir=None, progress=True, root=No
     with split_lock(root, sdir):  # another process may be rendering it: wait, then look again
         if not (stamp.exists() and json.loads(stamp.read_text()) == meta):
             _render(spec, root, sdir, mdir, fingerprint, progress)
-            bop.write_json(stamp, meta)
+            bop_format.write_json(stamp, meta)
     return root
 
 

@@ -7,7 +7,7 @@ Per dataset, the archives of its training and test pipeline (:data:`PLANS`): the
 only the object models.
 
 Each archive is fetched by :func:`~minireg.data.fetch.download_file` (resumable, verified,
-atomic: see :mod:`.fetch`; ``download_file`` and :class:`DownloadError` are re-exported here). An
+atomic: see :mod:`.fetch`, where :class:`~minireg.data.fetch.DownloadError` lives too). An
 archive is unpacked only after its rename, and marked done so a rerun skips it; a corrupt one is
 deleted for the rerun.
 """
@@ -21,8 +21,8 @@ from pathlib import Path
 from .fetch import DownloadError, download_file
 from .paths import data_dir
 
-__all__ = ["DEFAULT_BASE_URL", "FLAT_TEMPLATE", "HF_TEMPLATE", "PLANS", "Archive", "DownloadError",
-           "download_bop", "download_bop_models", "download_file", "unpack"]
+__all__ = ["DEFAULT_BASE_URL", "FLAT_TEMPLATE", "HF_TEMPLATE", "PLANS", "Archive", "download_bop",
+           "download_bop_models", "unpack"]
 
 DEFAULT_BASE_URL = "https://huggingface.co/datasets/bop-benchmark/datasets/resolve/main"
 HF_TEMPLATE = "{base}/{ds}/{ds}_{part}.zip"  # Hugging Face mirror layout

@@ -22,10 +22,11 @@ import os
 import sys
 from pathlib import Path
 
-from . import bop
-from .download import DEFAULT_BASE_URL, DownloadError, download_bop_models
+from . import bop_format
+from .download import DEFAULT_BASE_URL, download_bop_models
+from .fetch import DownloadError
 from .paths import data_dir
-from .synthetic import SynthObject
+from .render import SynthObject
 
 ENV_VAR = "MINIREG_BOP_MODELS"
 FETCH_MB = {"tudl": 6.5, "lm": 26.0}  # unpacked size of each models folder (MB, 10^6 bytes)
@@ -145,7 +146,7 @@ def _ply_ids(models_dir):
         try:
             ids.append(int(p.stem[4:]))
         except ValueError:
-            raise bop.BopFormatError(f"model file name {p} is not obj_XXXXXX.ply") from None
+            raise bop_format.BopFormatError(f"model file name {p} is not obj_XXXXXX.ply") from None
     return ids
 
 
@@ -165,18 +166,18 @@ def load_bop_objects(models_dir, obj_ids=None):
     """
     models_dir = Path(models_dir).expanduser().resolve()
     info_path = models_dir / "models_info.json"
-    bop.read_models_info(models_dir)  # validates every row (diameter, extents)
-    info = {int(k): v for k, v in bop.read_json(info_path).items()}
+    bop_format.read_models_info(models_dir)  # validates every row (diameter, extents)
+    info = {int(k): v for k, v in bop_format.read_json(info_path).items()}
     ids = _ply_ids(models_dir) if obj_ids is None else [int(i) for i in obj_ids]
     if not ids:
-        raise bop.BopMissingFile(f"no obj_*.ply model files in {models_dir}")
+        raise bop_format.BopMissingFile(f"no obj_*.ply model files in {models_dir}")
     objects = []
     for obj_id in ids:
         if obj_id not in info:
-            raise bop.BopFormatError(f"{info_path}: no entry for object {obj_id}")
+            raise bop_format.BopFormatError(f"{info_path}: no entry for object {obj_id}")
         path = models_dir / f"obj_{obj_id:06d}.ply"
-        mesh = bop.load_model_mesh(path)
-        mesh.apply_scale(bop.MM)
+        mesh = bop_format.load_model_mesh(path)
+        mesh.apply_scale(bop_format.MM)
         row = info[obj_id]
         objects.append(SynthObject(
             f"obj_{obj_id:06d}", mesh,

@@ -29,7 +29,7 @@ CACHE_VERSION = 3  # 2: H0 after the frames fix (homogeneous 1 in the centroid o
 _CACHE_ERRORS = (OSError, EOFError, ValueError, KeyError, IndexError, TypeError, zipfile.BadZipFile)
 
 
-def _params(root, split, targets, **kw):
+def cache_params(root, split, targets, **kw):
     return {"root": str(root), "split": split, "targets": targets, **kw,
             "version": CACHE_VERSION}
 
@@ -53,7 +53,7 @@ def _folder_stats(folder, suffix):
     return [str(folder), [_stat(Path(folder) / n, n) for n in names]]
 
 
-def _fingerprint(paths, split, scene_ids, targets):
+def input_fingerprint(paths, split, scene_ids, targets):
     """What the cache key knows of the input files: stat only (cheap), no contents."""
     out = [_stat(paths.models_dir / "models_info.json"), _folder_stats(paths.models_dir, ".ply")]
     out += [_stat(paths.root / targets)] if targets else []
@@ -64,7 +64,7 @@ def _fingerprint(paths, split, scene_ids, targets):
     return out
 
 
-def _cache_file(paths, params, fingerprint, cache_dir):
+def cache_file(paths, params, fingerprint, cache_dir):
     key = hashlib.sha256(json.dumps([params, fingerprint], sort_keys=True).encode()).hexdigest()
     if cache_dir is None:
         cache_dir = paths.root / "minireg_cache"
@@ -73,7 +73,7 @@ def _cache_file(paths, params, fingerprint, cache_dir):
     return Path(cache_dir) / f"pairs_{params['split']}_{key[:16]}.npz"
 
 
-def _to_arrays(rows, models):
+def to_arrays(rows, models):
     used = sorted({r.gt.obj_id for r in rows})
     n = len(rows)
     return {
@@ -95,7 +95,7 @@ def _to_arrays(rows, models):
     }
 
 
-def _to_samples(a):
+def to_samples(a):
     H0 = cam_T_m2c_to_H0(torch.from_numpy(a["cam_T_m2c"]), torch.from_numpy(a["centroid"]))
     model_of = {int(o): (torch.from_numpy(a["models"][j]), float(a["diameter"][j]),
                          bool(a["symmetric"][j])) for j, o in enumerate(a["model_obj_ids"])}
@@ -113,14 +113,14 @@ def _to_samples(a):
     return samples
 
 
-def _load_cache(path):
+def load_cache(path):
     """``(samples, report)`` of a cache file, or ``None`` after one warning (and deleting the file)
     if it cannot be read back."""
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         report = PairReport(**json.loads(str(arrays.pop("report"))))
-        return _to_samples(arrays), report
+        return to_samples(arrays), report
     except _CACHE_ERRORS as e:
         warnings.warn(f"corrupt pair cache {path} ({type(e).__name__}: {e}); deleted, rebuilding",
                       stacklevel=3)
@@ -128,7 +128,7 @@ def _load_cache(path):
         return None
 
 
-def _save_cache(path, arrays, report):
+def save_cache(path, arrays, report):
     """Write ``arrays`` and ``report`` (as JSON) to ``path`` atomically (temp file + rename).
 
     The temp name carries the process id, so two processes that build the same cache at once

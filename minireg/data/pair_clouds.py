@@ -9,20 +9,20 @@
   seeded by ``(seed, obj_id)``), metres.
 
 ``p`` is the parameter dict of :func:`~minireg.data.pairs.build_pairs` (its cache-key dict);
-``report`` its :class:`~minireg.data.pair_config.PairReport`. Both are importable from
-:mod:`.pairs` as before (``backproject``, ``gt_box_crop``).
+``report`` its :class:`~minireg.data.pair_config.PairReport`. Import ``backproject`` and
+``gt_box_crop`` from here.
 """
 
 import numpy as np
 import trimesh
 
-from . import bop
+from . import bop_format
 
 
 def backproject(depth_mm, pixel_mask, K):
     """Pixels ``(H, W)`` of ``pixel_mask`` -> camera points ``(P, 3)`` metres: ``z K^-1 [u, v, 1]``."""
     v, u = np.nonzero(pixel_mask)
-    z = depth_mm[v, u] * bop.MM
+    z = depth_mm[v, u] * bop_format.MM
     rays = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(K).T
     return rays * z[:, None]
 
@@ -39,30 +39,30 @@ def gt_box_crop(points, cam_T_m2c, bounds):
     return points[np.all(np.abs(p_model - centre) <= half, axis=1)]
 
 
-class _Models:
+class ModelClouds:
     """Model clouds sampled once per object; a broken model is remembered as its error."""
 
     def __init__(self, paths, p):
         self.paths, self.p, self.points, self.bounds, self.errors = paths, p, {}, {}, {}
-        self.infos = bop.read_models_info(paths.models_dir)
+        self.infos = bop_format.read_models_info(paths.models_dir)
 
     def problem(self, obj_id):
         if obj_id not in self.infos:
             return "no_model_info", f"object {obj_id} not in {self.paths.models_dir}"
         if obj_id not in self.points and obj_id not in self.errors:
             try:
-                mesh = bop.load_model_mesh(self.paths.model(obj_id))
-            except bop.BopFormatError as e:
+                mesh = bop_format.load_model_mesh(self.paths.model(obj_id))
+            except bop_format.BopFormatError as e:
                 self.errors[obj_id] = str(e)
             else:
                 pts, _ = trimesh.sample.sample_surface(mesh, self.p["n_model"],
                                                        seed=[self.p["seed"], obj_id])
-                self.points[obj_id] = (pts * bop.MM).astype(np.float32)
-                self.bounds[obj_id] = mesh.bounds * bop.MM
+                self.points[obj_id] = (pts * bop_format.MM).astype(np.float32)
+                self.bounds[obj_id] = mesh.bounds * bop_format.MM
         return ("bad_model", self.errors[obj_id]) if obj_id in self.errors else None
 
 
-def _source(depth, mask, K, g, models, p, report):
+def source_cloud(depth, mask, K, g, models, p, report):
     """One instance's cleaned camera-frame cloud ``(P, 3)``, or a skip reason string."""
     if mask.shape != depth.shape:
         return f"size_mismatch: mask {mask.shape} vs depth {depth.shape}"
@@ -85,7 +85,7 @@ def _source(depth, mask, K, g, models, p, report):
     return pts
 
 
-def _draw_source(pts, p, seed_key, report):
+def draw_source(pts, p, seed_key, report):
     """``n_source`` of the cleaned points ``pts (P, 3)``, centred on their mean.
 
     Args:

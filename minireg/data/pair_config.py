@@ -4,13 +4,13 @@
 * :class:`PairReport`: every skipped or filtered instance, by reason, with a few examples.
 * :class:`PairSet`: the samples, the report, the parameters and where they were cached.
 
-All three are importable from :mod:`.pairs` as before.
+Import them from here (:mod:`.pairs` holds only the builder).
 """
 
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-from . import bop
+from . import bop_format
 
 _N_EXAMPLES = 3
 
@@ -108,7 +108,7 @@ class PairReport:
 
     def rotation(self, deviation, where):
         """Record one instance's rotation deviation (a note when it was projected onto SO(3))."""
-        if deviation > bop.ROT_EXACT:
+        if deviation > bop_format.ROT_EXACT:
             self.note("rotation_projected_to_SO3", f"{where}: ||R^T R - I||_F = {deviation:.3g}")
         if deviation > self.max_rot_deviation:
             self.max_rot_deviation, self.max_rot_deviation_at = deviation, str(where)
@@ -121,7 +121,7 @@ class PairReport:
                              ("note", self.notes)):
             for reason, n in sorted(table.items()):
                 lines.append(f"  {title} {reason}: {n}  e.g. {self.examples[reason][0]}")
-        if self.max_rot_deviation > bop.ROT_EXACT:
+        if self.max_rot_deviation > bop_format.ROT_EXACT:
             lines.append(f"  largest cam_R_m2c deviation ||R^T R - I||_F = "
                          f"{self.max_rot_deviation:.3g} at {self.max_rot_deviation_at}")
         return "\n".join(lines)

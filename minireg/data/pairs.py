@@ -14,9 +14,9 @@ Results are cached in an ``.npz`` keyed by a hash of every parameter and the siz
 every input file (annotations, cameras, depth and mask PNGs, models): editing, deleting or restoring
 one rebuilds. A corrupt cache file is reported in one warning, deleted and rebuilt.
 
-The builder lives here; its pieces, each importable from here as before: :mod:`.pair_config`
+The builder lives here; import its pieces from their own modules: :mod:`.pair_config`
 (``PairConfig``, ``PairReport``, ``PairSet``), :mod:`.pair_clouds` (``backproject``,
-``gt_box_crop``, model sampling) and :mod:`.pair_cache` (the cache key and file).
+``gt_box_crop``, model sampling) and :mod:`.pair_cache` (``CACHE_VERSION``, the cache key and file).
 """
 
 from dataclasses import dataclass
@@ -24,22 +24,20 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import bop
+from . import bop, bop_format
 from .pair_cache import (
-    CACHE_VERSION,
-    _cache_file,
-    _fingerprint,
-    _load_cache,
-    _params,
-    _save_cache,
-    _to_arrays,
-    _to_samples,
+    cache_file,
+    cache_params,
+    input_fingerprint,
+    load_cache,
+    save_cache,
+    to_arrays,
+    to_samples,
 )
-from .pair_clouds import _draw_source, _Models, _source, backproject, gt_box_crop
+from .pair_clouds import ModelClouds, draw_source, source_cloud
 from .pair_config import PairConfig, PairReport, PairSet
 
-__all__ = ["CACHE_VERSION", "PairConfig", "PairReport", "PairSet", "backproject", "build_pairs",
-           "gt_box_crop"]
+__all__ = ["build_pairs"]
 
 
 def _targets_by_scene(path, scene_ids, report):
@@ -127,33 +125,33 @@ def _image_rows(paths, scene, im_id, todo, models, p, report):
         return []
     K, depth_scale = scene.cameras[im_id]
     try:
-        depth = bop.read_depth_mm(paths.depth(split, s, im_id), depth_scale)
-    except bop.BopFormatError as e:
-        reason = "missing_depth" if isinstance(e, bop.BopMissingFile) else "bad_depth"
+        depth = bop_format.read_depth_mm(paths.depth(split, s, im_id), depth_scale)
+    except bop_format.BopFormatError as e:
+        reason = "missing_depth" if isinstance(e, bop_format.BopMissingFile) else "bad_depth"
         for _, where in todo:
             report.count(reason, f"{where}: {e}")
         return []
     rows = []
     for g, where in todo:
         try:
-            mask = bop.read_mask(paths.mask(split, s, im_id, g.inst_id))
-        except bop.BopFormatError as e:
-            report.count("missing_mask" if isinstance(e, bop.BopMissingFile) else "bad_mask",
-                         f"{where}: {e}")
+            mask = bop_format.read_mask(paths.mask(split, s, im_id, g.inst_id))
+        except bop_format.BopFormatError as e:
+            missing = isinstance(e, bop_format.BopMissingFile)
+            report.count("missing_mask" if missing else "bad_mask", f"{where}: {e}")
             continue
-        pts = _source(depth, mask, K, g, models, p, report)
+        pts = source_cloud(depth, mask, K, g, models, p, report)
         if isinstance(pts, str):
             reason, _, detail = pts.partition(": ")
             report.count(reason, f"{where}: {detail}" if detail else where,
                          filtered=reason == "few_valid_pixels")
             continue
-        source, centroid = _draw_source(pts, p, (s, im_id, g.inst_id), report)
+        source, centroid = draw_source(pts, p, (s, im_id, g.inst_id), report)
         rows.append(_Row(source, centroid, g, s, im_id, len(pts)))
     return rows
 
 
 def _build(paths, p, progress):
-    report, models, rows = PairReport(), _Models(paths, p), []
+    report, models, rows = PairReport(), ModelClouds(paths, p), []
     obj_ids = set(p["obj_ids"]) if p["obj_ids"] is not None else None
     scene_ids = p["scene_ids"] or (None if p["targets"] else bop.list_scene_ids(paths, p["split"]))
     items = _instances(paths, p["split"], scene_ids, p["targets"], obj_ids, report)
@@ -197,17 +195,17 @@ def build_pairs(root, split="test", targets="test_targets_bop19.json", config=No
     """
     config = PairConfig.build(config, **overrides)
     paths = bop.BopPaths.from_root(root, models_dir)
-    p = _params(paths.root, split, targets, models_dir=str(paths.models_dir), **config.key())
+    p = cache_params(paths.root, split, targets, models_dir=str(paths.models_dir), **config.key())
     path = None
     if cache:
         ids = p["scene_ids"] or (bop.list_scene_ids(paths, split) if paths.split_dir(split).is_dir()
                                  else [])
-        path = _cache_file(paths, p, _fingerprint(paths, split, ids, targets), cache_dir)
-        cached = _load_cache(path) if path.exists() else None
+        path = cache_file(paths, p, input_fingerprint(paths, split, ids, targets), cache_dir)
+        cached = load_cache(path) if path.exists() else None
         if cached is not None:
             return PairSet(*cached, p, path, from_cache=True)
     rows, models, report = _build(paths, p, progress)
-    arrays = _to_arrays(rows, models)
+    arrays = to_arrays(rows, models)
     if path is not None:
-        _save_cache(path, arrays, report)
-    return PairSet(_to_samples(arrays), report, p, path, from_cache=False)
+        save_cache(path, arrays, report)
+    return PairSet(to_samples(arrays), report, p, path, from_cache=False)

@@ -4,8 +4,9 @@
 seed and scene settings; :func:`ensure_minireg_synth` renders a split once (stamped, so a change of
 settings renders it again) and :func:`load_minireg_synth` builds its pairs.
 
-The renderer's public names (``Camera``, ``SynthConfig``, ``make_synthetic_bop``, ...) are
-re-exported here, so ``from minireg.data.synthetic import ...`` keeps working.
+The renderer's names (``Camera``, ``SynthConfig``, ...) live in :mod:`minireg.data.render` and its
+BOP writers (``write_split``, ``make_synthetic_bop``, ...) in :mod:`minireg.data.render_bop`;
+import them from there.
 """
 
 import json
@@ -13,40 +14,14 @@ import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from . import bop
+from . import bop_format
 from .pairs import build_pairs
 from .paths import data_dir
-from .render import (
-    Camera,
-    DepthNoise,
-    Occluders,
-    SceneLayout,
-    SynthConfig,
-    SynthObject,
-    ViewSphere,
-    copy_models,
-    image_rng,
-    make_synthetic_bop,
-    object_ids,
-    primitive_objects,
-    render_image,
-    sample_occluders,
-    sample_poses,
-    split_lock,
-    view_rotation,
-    write_camera,
-    write_models,
-    write_split,
-    ycb_objects,
-)
+from .render import SceneLayout, SynthConfig, primitive_objects, ycb_objects
+from .render_bop import split_lock, write_camera, write_models, write_split
 
-__all__ = [
-    "MINIREG_SYNTH", "MINIREG_SYNTH_VAL", "TRAIN_SPLIT", "Camera", "DepthNoise", "Occluders",
-    "SceneLayout", "SynthBenchmark", "SynthConfig", "SynthObject", "ViewSphere", "config_meta",
-    "copy_models", "ensure_minireg_synth", "image_rng", "load_minireg_synth", "make_synthetic_bop",
-    "object_ids", "primitive_objects", "render_image", "sample_occluders", "sample_poses",
-    "view_rotation", "write_camera", "write_models", "write_split", "ycb_objects",
-]
+__all__ = ["MINIREG_SYNTH", "MINIREG_SYNTH_VAL", "TRAIN_SPLIT", "SynthBenchmark", "config_meta",
+           "ensure_minireg_synth", "load_minireg_synth"]
 
 TRAIN_SPLIT = "train_synt"  # BOP's name for synthetic (non-PBR) training renders, as in YCB-V
 
@@ -141,14 +116,14 @@ def _render_split(root, sdir, benchmark, meta, progress):
     objects_meta = {"meshes": source, "objects": [o.name for o in objects]}
     if not models_stamp.exists() or json.loads(models_stamp.read_text()) != objects_meta:
         write_models(root, objects)
-        bop.write_json(models_stamp, objects_meta)
+        bop_format.write_json(models_stamp, objects_meta)
     size = benchmark.test_size if sdir == "test" else benchmark.train_size
     targets = write_split(root, sdir, objects, *size, benchmark.seed, benchmark.config, progress)
     if sdir == "test":
-        bop.write_json(root / "test_targets_bop19.json", targets)
+        bop_format.write_json(root / "test_targets_bop19.json", targets)
     meta["meshes"] = source
     meta["objects"] = {i + 1: o.name for i, o in enumerate(objects)}
-    bop.write_json(stamp, meta)
+    bop_format.write_json(stamp, meta)
 
 
 def load_minireg_synth(split="test", root=None, progress=True, benchmark=MINIREG_SYNTH,

@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from .. import lie
-from ..data import bop
+from ..data import bop_format
 from ..frames import cam_T_m2c_to_H0
+from ..lie_sampling import random_so3
 from . import call_student, check, check_close, grader
 
 # "without minireg.frames": the functions that module defines (not the lie ones it imports)
@@ -22,18 +23,18 @@ _FRAMES = ("minireg.frames.cam_T_m2c_to_H0", "minireg.frames.H0_to_cam_T_m2c",
 def _bop_poses(seed, B=16):
     """Random BOP annotations: ``cam_R_m2c (B, 9)`` row-major and ``cam_t_m2c (B, 3)`` mm."""
     g = torch.Generator().manual_seed(seed)
-    R = lie.random_so3(B, generator=g, dtype=torch.float64)
+    R = random_so3(B, generator=g, dtype=torch.float64)
     t_mm = torch.randn(B, 3, generator=g, dtype=torch.float64) * torch.tensor([100.0, 80.0, 50.0])
     t_mm[:, 2] += 800.0  # in front of the camera
     return R.reshape(B, 9), t_mm
 
 
-@grader("0.1 pose_from_bop", forbid=("minireg.data.bop.pose_from_bop",))
+@grader("0.1 pose_from_bop", forbid=("minireg.data.bop_format.pose_from_bop",))
 def check_pose_from_bop(student_fn, label):
     """Grade ``student_fn(cam_R_m2c (B, 9), cam_t_m2c (B, 3) mm) -> cam_T_m2c (B, 4, 4) metres``."""
     R_flat, t_mm = _bop_poses(seed=0)
     got = call_student(student_fn, R_flat, t_mm)
-    ref = torch.from_numpy(np.stack([bop.pose_from_bop(r, t) for r, t in
+    ref = torch.from_numpy(np.stack([bop_format.pose_from_bop(r, t) for r, t in
                                      zip(R_flat.numpy(), t_mm.numpy())]))
     if isinstance(got, torch.Tensor) and got.shape == ref.shape:
         check_close(f"{label} rotation block", got[:, :3, :3], ref[:, :3, :3],
@@ -48,7 +49,7 @@ def check_pose_from_bop(student_fn, label):
 def check_H0_from_cam_pose(student_fn, label):
     """Grade ``student_fn(cam_T_m2c (B, 4, 4), source_centroid (B, 3)) -> H0 (B, 4, 4)``."""
     R_flat, t_mm = _bop_poses(seed=1)
-    cam_T_m2c = torch.from_numpy(np.stack([bop.pose_from_bop(r, t) for r, t in
+    cam_T_m2c = torch.from_numpy(np.stack([bop_format.pose_from_bop(r, t) for r, t in
                                            zip(R_flat.numpy(), t_mm.numpy())]))
     g = torch.Generator().manual_seed(2)
     model = 0.05 * torch.randn(len(cam_T_m2c), 50, 3, generator=g, dtype=torch.float64)

@@ -9,6 +9,7 @@ import math
 import torch
 
 from .. import lie
+from ..lie_sampling import random_se3, random_so3
 from . import call_student, check, check_close, grader
 
 
@@ -17,8 +18,8 @@ from . import call_student, check, check_close, grader
 def check_se3_inverse(student_fn, label):
     """Grade ``student_fn(H (B, 4, 4)) -> H^-1 (B, 4, 4)``."""
     for dtype in (torch.float64, torch.float32):
-        H = lie.random_se3(32, trans_scale=0.5, generator=torch.Generator().manual_seed(30),
-                           dtype=dtype)
+        H = random_se3(32, trans_scale=0.5, generator=torch.Generator().manual_seed(30),
+                       dtype=dtype)
         got = call_student(student_fn, H)
         tol = 1e-10 if dtype == torch.float64 else 1e-5
         name = str(dtype).replace("torch.", "")
@@ -41,14 +42,14 @@ def _rotation_pairs():
     ``(tr(R_a^T R_b) - 1) / 2`` rounds outside ``[-1, 1]``: the case an unguarded arccos gets wrong.
     """
     g = torch.Generator().manual_seed(31)
-    pool = lie.random_so3(4000, generator=g, dtype=torch.float64)
+    pool = random_so3(4000, generator=g, dtype=torch.float64)
     axis = torch.nn.functional.normalize(torch.randn(4000, 3, generator=g, dtype=torch.float64), dim=-1)
     R_pi = pool @ lie.so3_exp(math.pi * axis)
     P32, Pi32 = pool.float(), R_pi.float()
     same = (_cos_angle(P32, P32) > 1).nonzero().squeeze(-1)[:6]
     at_pi = (_cos_angle(P32, Pi32) < -1).nonzero().squeeze(-1)[:6]
     n = 40
-    Ra = lie.random_so3(n, generator=g, dtype=torch.float64)
+    Ra = random_so3(n, generator=g, dtype=torch.float64)
     axis = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=torch.float64), dim=-1)
     angle = math.pi * torch.rand(n, generator=g, dtype=torch.float64)
     angle[:4] = torch.tensor([0.0, 1e-4, 1e-3, 1e-2], dtype=torch.float64)

@@ -9,6 +9,7 @@ import math
 import torch
 
 from .. import lie
+from ..lie_sampling import random_se3
 from ..schedules import cosine_schedule, linear_schedule
 from . import call_student, check_close, grader
 
@@ -16,7 +17,7 @@ from . import call_student, check_close, grader
 def _pose_pairs(seed, B=32):
     """Pairs whose relative rotation stays below 0.9 pi, so the path between them is unique."""
     g = torch.Generator().manual_seed(seed)
-    Ha = lie.random_se3(B, trans_scale=0.3, generator=g, dtype=torch.float64)
+    Ha = random_se3(B, trans_scale=0.3, generator=g, dtype=torch.float64)
     xi = torch.randn(B, 6, generator=g, dtype=torch.float64)
     angle = 0.9 * math.pi * torch.rand(B, 1, generator=g, dtype=torch.float64)
     xi[:, 3:] = angle * torch.nn.functional.normalize(xi[:, 3:], dim=-1)
@@ -51,7 +52,7 @@ def check_interpolated_angle(student_fn, label):
     """
     g = torch.Generator().manual_seed(41)
     for name, s in {"cosine schedule": cosine_schedule(200), "linear schedule": linear_schedule(100)}.items():
-        H0 = lie.random_se3(32, trans_scale=0.1, generator=g, dtype=torch.float64)
+        H0 = random_se3(32, trans_scale=0.1, generator=g, dtype=torch.float64)
         t = torch.randint(0, s.T + 1, (32,), generator=g)
         w = s.alphas_cumprod[t].sqrt()
         expected = lie.se3_log(lie.se3_interpolate(H0, w))[:, 3:].norm(dim=-1)

@@ -6,7 +6,7 @@
 
 import torch
 
-from .. import lie
+from ..lie_sampling import random_se3
 from ..losses import surrogate_l1_loss
 from ..schedules import cosine_schedule, linear_schedule
 from . import call_student, check, check_close, grader
@@ -38,8 +38,8 @@ def check_l1_point_loss(student_fn, label):
     """Grade ``student_fn(H_pred (B, 4, 4), H_true (B, 4, 4), points (B, N, 3)) -> scalar`` metres."""
     g = torch.Generator().manual_seed(50)
     for B, N in ((4, 100), (1, 7)):
-        H_pred = lie.random_se3(B, trans_scale=0.05, generator=g)
-        H_true = lie.random_se3(B, trans_scale=0.05, generator=g)
+        H_pred = random_se3(B, trans_scale=0.05, generator=g)
+        H_true = random_se3(B, trans_scale=0.05, generator=g)
         points = 0.1 * torch.randn(B, N, 3, generator=g)
         got = call_student(student_fn, H_pred, H_true, points)
         check_close(f"{label} B={B}, N={N}", got, surrogate_l1_loss(H_pred, H_true, points),

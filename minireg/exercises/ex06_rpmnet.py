@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import lie
+from ..lie_sampling import random_se3
 from ..nets.common import gather, knn, point_pair_features
 from . import call_student, check, check_close, grader
 
@@ -50,7 +51,7 @@ def check_point_pair_features(student_fn, label):
     one = call_student(student_fn, p[0, 3, 2], n_p[0, 3, 2], q[0, 3, 2], n_q[0, 3, 2])
     check_close(f"{label} a single pair, inputs of shape (3,)", one, ref[0, 3, 2],
                 "work on any leading shape: reduce over the last axis only", atol=1e-7, rtol=1e-6)
-    H = lie.random_se3(1, trans_scale=0.2, generator=g, dtype=torch.float64)[0]
+    H = random_se3(1, trans_scale=0.2, generator=g, dtype=torch.float64)[0]
     R = H[:3, :3]
     moved = call_student(student_fn, lie.transform_points(H, p[:, :, 1:]), n_p[:, :, 1:] @ R.T,
                          lie.transform_points(H, q[:, :, 1:]), n_q[:, :, 1:] @ R.T)

@@ -8,7 +8,8 @@ import numpy as np
 import torch
 
 from .. import lie
-from ..data.pairs import backproject, gt_box_crop
+from ..data.pair_clouds import backproject, gt_box_crop
+from ..lie_sampling import random_se3
 from . import call_student, check, check_close, grader
 
 K_TUDL = ((515.0, 0.0, 321.566), (0.0, 515.0, 214.08), (0.0, 0.0, 1.0))
@@ -36,7 +37,7 @@ def check_project_points(student_fn, label):
     pts = torch.from_numpy(backproject(depth, mask, K))
     v, u = np.nonzero(mask)
     got = call_student(student_fn, pts, torch.from_numpy(K))
-    check_close(f"{label} undoes minireg.data.pairs.backproject", got,
+    check_close(f"{label} undoes minireg.data.pair_clouds.backproject", got,
                 torch.from_numpy(np.stack([u, v], 1).astype(np.float64)),
                 "projecting back-projected pixels should give their (column, row) indices",
                 atol=1e-6, rtol=0)
@@ -50,7 +51,7 @@ def _crop_cases():
         size = torch.tensor(size, dtype=torch.float64)
         lo = -0.5 * size + 0.02 * torch.randn(3, generator=g, dtype=torch.float64)  # off-centre box
         bounds = torch.stack([lo, lo + size])
-        cam_T_m2c = lie.random_se3(1, trans_scale=0.1, generator=g, dtype=torch.float64)[0]
+        cam_T_m2c = random_se3(1, trans_scale=0.1, generator=g, dtype=torch.float64)[0]
         cam_T_m2c[2, 3] += 0.8
         centre = bounds.mean(0)
         p_model = centre + 3 * size * (torch.rand(500, 3, generator=g, dtype=torch.float64) - 0.5)
@@ -58,7 +59,7 @@ def _crop_cases():
     return cases
 
 
-@grader("8.2 gt_box_crop", forbid=("minireg.data.pairs.gt_box_crop",))
+@grader("8.2 gt_box_crop", forbid=("minireg.data.pair_clouds.gt_box_crop",))
 def check_gt_box_crop(student_fn, label):
     """Grade ``student_fn(points (P, 3) camera metres, cam_T_m2c (4, 4), bounds (2, 3)) -> keep (P,)``.
 

@@ -9,6 +9,7 @@ import math
 import torch
 
 from .. import lie
+from ..lie_sampling import random_se3
 from ..metrics import add_error, map_per_object
 from . import call_student, check, check_close, grader
 
@@ -109,7 +110,7 @@ def check_add_s(student_fn, label):
     g = torch.Generator().manual_seed(82)
     model = 0.05 * torch.randn(300, 3, generator=g, dtype=torch.float64)
     model[:, 0] *= 2.0                                   # an elongated, asymmetric blob
-    H = lie.random_se3(6, trans_scale=0.3, generator=g, dtype=torch.float64)
+    H = random_se3(6, trans_scale=0.3, generator=g, dtype=torch.float64)
     H[:, 2, 3] += 0.8                                    # in front of a camera
     noise = lie.se3_exp(0.05 * torch.randn(6, 6, generator=g, dtype=torch.float64))
     H_hat = H @ noise                                    # nearby predictions
@@ -123,7 +124,7 @@ def check_add_s(student_fn, label):
                 atol=1e-7, rtol=0)
     cylinder = _cylinder()
     spin = torch.stack([_about_z(a) for a in (30.0, 90.0, 170.0)])  # turns about the axis
-    pose = lie.random_se3(1, trans_scale=0.2, generator=g, dtype=torch.float64)
+    pose = random_se3(1, trans_scale=0.2, generator=g, dtype=torch.float64)
     got = call_student(student_fn, pose @ spin, pose.expand(3, 4, 4), cylinder)
     check_close(f"{label} a cylinder turned about its axis: 0", got,
                 torch.zeros(3, dtype=torch.float64), "these turns map the cylinder's points onto "

@@ -14,7 +14,7 @@ A new surrogate subclasses :class:`Surrogate`, defines its two cache dataclasses
 ``minireg.nets._SURROGATES`` (one line).
 """
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 import torch
 from torch import nn
@@ -53,10 +53,14 @@ class SourceGraph(_Cache):
 class Surrogate(nn.Module):
     """Base class of the registration networks (see the module docstring).
 
-    Subclasses set ``model_cache_type`` / ``source_graph_type`` and implement :meth:`encode_model`,
-    :meth:`encode_source`, :meth:`forward` and :meth:`config`.
+    Subclasses set ``config_type`` / ``model_cache_type`` / ``source_graph_type``, build their
+    ``self.cfg`` (a ``config_type``) from the constructor's keyword arguments, and implement
+    :meth:`encode_model`, :meth:`encode_source` and :meth:`forward`.
     """
 
+    #: The frozen dataclass of the network's settings: the constructor takes its fields by name,
+    #: :meth:`config` returns it as a dict (what a checkpoint stores).
+    config_type = None
     model_cache_type = ModelCache
     source_graph_type = SourceGraph
     #: ``forward(..., return_matches=True)`` also returns ``log_matches (B, N, M)``, each source
@@ -81,8 +85,9 @@ class Surrogate(nn.Module):
         raise NotImplementedError
 
     def config(self) -> dict:
-        """Constructor arguments as JSON types: ``type(net)(**net.config())`` rebuilds it."""
-        raise NotImplementedError
+        """The settings (``self.cfg``, a :attr:`config_type`) as a dict of JSON types:
+        ``type(net)(**net.config())`` rebuilds the network."""
+        return asdict(self.cfg)
 
     def reverse_kwargs(self, steps) -> dict:
         """Extra options for every call inside a ``steps``-step reverse process (default none)."""

@@ -4,8 +4,10 @@
   name) about clouds too large to be in metres;
 * k-nearest-neighbour graphs (``torch.cdist`` + ``topk``) and neighbour gathering;
 * PCA normals oriented away from the cloud's centroid, and point-pair features (PPF);
-* the weighted Procrustes solve, which lives in :mod:`minireg.geometry` and is re-exported here;
 * a channel-last MLP block (``Linear -> LayerNorm -> ReLU``).
+
+The weighted Procrustes solve both networks end with lives in :mod:`minireg.geometry`: import it
+from there.
 
 Shapes: ``B`` batch, ``N``/``M`` points, ``k`` neighbours, ``C`` channels; points in metres.
 """
@@ -21,7 +23,6 @@ from torch import nn
 from minireg.geometry import (
     check_cloud_pair,
     check_cloud_shape,
-    weighted_procrustes,  # noqa: F401  (re-exported for the nets)
 )
 
 #: A cloud spanning more than this many metres (largest ``max - min`` over the axes) is probably

@@ -8,14 +8,14 @@ Attention costs grow as ``N^2 + M^2 + N M`` per head, so the compact defaults us
 small ``emb_dims``.
 
 Input features (``features``): ``"xyz"`` the coordinates (DCP's own, what the minireg-synth
-checkpoints use); ``"ppf"`` a learned embedding of each point's point-pair features (angles
-between PCA normals and offsets, and distances: what a rigid motion leaves unchanged), so the
-whole network is rotation-invariant and a part turned by 150 degrees looks the same; ``"ppf+xyz"``
-both, so the network can also use where the points are once the reverse process has brought the
-source near the model (the reference code's Diff-DCP fuses coordinates and PPF the same way);
-``"hist"`` / ``"hist+xyz"`` fixed FPFH-like histograms of the unsigned PPF
-(:func:`~minireg.nets.common.ppf_histograms`) instead of the learned embedding: invariant and
-informative before any training, so far fewer steps are needed.
+checkpoints use); ``"hist"`` fixed FPFH-like histograms of each point's unsigned point-pair
+features (angles between PCA normals and offsets, and distances: what a rigid motion leaves
+unchanged; :func:`~minireg.nets.common.ppf_histograms`), so the whole network is
+rotation-invariant and a part turned by 150 degrees looks the same (notebook 05 shows what that
+does to the reverse process); ``"hist+xyz"`` both, so the network can also use where the points
+are once the reverse process has brought the source near the model (the TUD-L and LM-O DCPs).
+A learned PPF embedding in place of the histograms was tried and dropped
+(``docs/training-log.md``).
 
 Differences from the reference code, all deliberate: ``LayerNorm`` instead of ``BatchNorm`` (no
 train/eval gap, any batch size), the kNN graph is built on coordinates once per cloud (DGCNN's
@@ -24,7 +24,6 @@ before the max (``max_j Theta (x_j - x_i) + Phi x_i``), which is DGCNN's EdgeCon
 normalisation and activation applied after the pooling.
 """
 
-import copy
 import itertools
 import math
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from minireg.geometry import weighted_procrustes
 from minireg.nets.attention import Transformer
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
 from minireg.nets.common import (
@@ -45,12 +45,10 @@ from minireg.nets.common import (
     mlp,
     neighbour_max,
     object_scale,
-    point_pair_features,
     ppf_histograms,
-    weighted_procrustes,
 )
 
-FEATURES = ("xyz", "ppf", "ppf+xyz", "hist", "hist+xyz")
+FEATURES = ("xyz", "hist", "hist+xyz")
 
 
 @dataclass(frozen=True)
@@ -66,10 +64,10 @@ class DCPModelCache(ModelCache):
 
 @dataclass(frozen=True)
 class DCPSourceGraph(SourceGraph):
-    """The coordinate kNN graph ``idx (B, N, k)`` and, for PPF inputs, ``ppf (B, N, k, 4)`` (or
-    the histograms ``(B, N, 64)``)."""
+    """The coordinate kNN graph ``idx (B, N, k)`` and, for histogram inputs, the histograms
+    ``hist (B, N, 64)``."""
 
-    ppf: torch.Tensor | None = None
+    hist: torch.Tensor | None = None
 
 
 class EdgeConv(nn.Module):
@@ -88,59 +86,38 @@ class EdgeConv(nn.Module):
         return F.leaky_relu(self.norm(h), 0.2)
 
 
-class PPFEmbedding(nn.Module):
-    """Per point, ``MLP(max_j MLP(PPF_ij))`` over its ``k`` neighbours: ``(B, N, k, 4) -> (B, N, C)``.
-
-    Unsigned PPF (see :func:`~minireg.nets.common.point_pair_features`) make it invariant to rigid
-    motions and to the signs of the normals.
-    """
-
-    def __init__(self, channels):
-        super().__init__()
-        self.edge = mlp([4, channels, 2 * channels], last_act=False, norm=False)
-        self.point = mlp([2 * channels, channels])
-
-    def forward(self, ppf):
-        return self.point(F.relu(self.edge(ppf).amax(dim=2)))
-
-
 class DGCNN(nn.Module):
     """Stacked EdgeConvs whose outputs are concatenated and projected to ``emb_dims`` per point.
 
-    Inputs per point: the scaled coordinates (``"xyz"``), a :class:`PPFEmbedding` (``"ppf"``), or
-    both concatenated (``"ppf+xyz"``).
+    Inputs per point: the scaled coordinates (``"xyz"``), the PPF histograms (``"hist"``), or
+    both concatenated (``"hist+xyz"``).
     """
 
     def __init__(self, channels, emb_dims, k, dynamic_graph, features="xyz"):
         super().__init__()
-        self.ppf = PPFEmbedding(channels[0]) if "ppf" in features else None
         self.hist = "hist" in features
-        c_in = (channels[0] if self.ppf is not None else 0) + (3 if "xyz" in features else 0) + \
-            (8 * HIST_BINS if self.hist else 0)
+        c_in = (3 if "xyz" in features else 0) + (8 * HIST_BINS if self.hist else 0)
         widths = (c_in, *channels)
         self.convs = nn.ModuleList(EdgeConv(a, b) for a, b in itertools.pairwise(widths))
         self.project = mlp([sum(channels), emb_dims])
         self.k, self.dynamic_graph, self.use_xyz = k, dynamic_graph, "xyz" in features
 
     def graph(self, points):
-        """The rigid-invariant part of ``points (B, N, 3)`` (scaled): kNN ``idx`` and, for PPF
-        inputs, the unsigned PPF over the same neighbourhoods."""
+        """The rigid-invariant part of ``points (B, N, 3)`` (scaled): kNN ``idx`` and, for
+        histogram inputs, the histograms of the unsigned PPF over the same neighbourhoods."""
         idx = knn(points, self.k)
         if self.hist:
             return idx, ppf_histograms(points, estimate_normals(points, idx), idx, HIST_BINS)
-        if self.ppf is None:
-            return idx, None
-        return idx, point_pair_features(points, estimate_normals(points, idx), idx, unsigned=True)[1]
+        return idx, None
 
-    def forward(self, points, idx=None, ppf=None):
+    def forward(self, points, idx=None, hist=None):
         """``points (B, N, 3)`` (scaled coordinates) -> ``(B, N, emb_dims)``.
 
-        ``idx``, ``ppf``: from :meth:`graph` if already known (both rigid-invariant).
+        ``idx``, ``hist``: from :meth:`graph` if already known (both rigid-invariant).
         """
         if idx is None:
-            idx, ppf = self.graph(points)
-        parts = ([self.ppf(ppf)] if self.ppf is not None else []) + \
-            ([ppf] if self.hist else []) + ([points] if self.use_xyz else [])
+            idx, hist = self.graph(points)
+        parts = ([hist] if self.hist else []) + ([points] if self.use_xyz else [])
         h = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
         outs = []
         for i, conv in enumerate(self.convs):
@@ -151,8 +128,9 @@ class DGCNN(nn.Module):
         return self.project(torch.cat(outs, dim=-1))
 
 
-class DCP(Surrogate):
-    """DCP-v2: DGCNN + Transformer + soft correspondences + SVD head.
+@dataclass(frozen=True)
+class DCPConfig:
+    """The settings of a :class:`DCP` (its ``config()``, stored with its weights).
 
     Args:
         k: neighbours of the DGCNN graph (paper: 20).
@@ -167,43 +145,55 @@ class DCP(Surrogate):
         model_radius: ``None`` (default), or metres: scale each pair's clouds by
             ``coord_scale * model_radius / rms_radius(M)`` instead of ``coord_scale``, so that every
             object's model looks the same size to the feature networks
-            (:func:`~minireg.nets.common.object_scale`). Not
-            with the learned ``"ppf"`` inputs, whose distances are fixed when the source is encoded.
+            (:func:`~minireg.nets.common.object_scale`).
     """
 
+    k: int = 16
+    edge_channels: list = (32, 32, 64, 64)
+    emb_dims: int = 48
+    heads: int = 2
+    ff_dims: int = 96
+    coord_scale: float = 10.0
+    dynamic_graph: bool = False
+    features: str = "xyz"
+    model_radius: float | None = None
+
+    def __post_init__(self):
+        if self.features not in FEATURES:
+            raise ValueError(f"'features' must be one of {FEATURES}, got {self.features!r}")
+        if int(self.k) < (1 if self.features == "xyz" else 3):  # histograms need PCA normals
+            raise ValueError(f"'k' must be >= 1 (>= 3 for histogram features), got {self.k}")
+        if self.emb_dims % self.heads:
+            raise ValueError(f"'emb_dims' ({self.emb_dims}) must be divisible by 'heads' "
+                             f"({self.heads})")
+        normal = {"k": int(self.k), "edge_channels": [int(c) for c in self.edge_channels],
+                  "emb_dims": int(self.emb_dims), "heads": int(self.heads),
+                  "ff_dims": int(self.ff_dims), "coord_scale": float(self.coord_scale),
+                  "dynamic_graph": bool(self.dynamic_graph),
+                  "model_radius": check_model_radius(self.model_radius)}
+        for name, value in normal.items():  # JSON types, as the card stores them
+            object.__setattr__(self, name, value)
+
+
+class DCP(Surrogate):
+    """DCP-v2: DGCNN + Transformer + soft correspondences + SVD head.
+
+    ``DCP(**settings)`` takes the fields of :class:`DCPConfig` by name (an unknown one is a
+    ``TypeError`` naming it); ``DCP(**net.config())`` rebuilds a network.
+    """
+
+    config_type = DCPConfig
     model_cache_type = DCPModelCache
     source_graph_type = DCPSourceGraph
     returns_matches = True
     weightless_options = ("model_radius",)
 
-    def __init__(self, k=16, edge_channels=(32, 32, 64, 64), emb_dims=48, heads=2, ff_dims=96,
-                 coord_scale=10.0, dynamic_graph=False, features="xyz", model_radius=None):
+    def __init__(self, **settings):
         super().__init__()
-        if emb_dims % heads:
-            raise ValueError(f"'emb_dims' ({emb_dims}) must be divisible by 'heads' ({heads})")
-        if features not in FEATURES:
-            raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
-        if int(k) < (1 if features == "xyz" else 3):  # PPF and histograms need PCA normals
-            raise ValueError(f"'k' must be >= 1 (>= 3 for PPF features), got {k}")
-        self._config = {"k": int(k), "edge_channels": [int(c) for c in edge_channels],
-                        "emb_dims": int(emb_dims), "heads": int(heads), "ff_dims": int(ff_dims),
-                        "coord_scale": float(coord_scale), "dynamic_graph": bool(dynamic_graph)}
-        if features != "xyz":  # the minireg-synth checkpoints' configs stay as they were
-            self._config["features"] = features
-        self.model_radius = check_model_radius(model_radius)
-        if self.model_radius is not None:
-            if "ppf" in features:
-                raise ValueError(f"'model_radius' does not work with features={features!r}: the "
-                                 "learned PPF embedding sees distances fixed by encode_source")
-            self._config["model_radius"] = self.model_radius
-        self.k, self.coord_scale = int(k), float(coord_scale)
-        self.dgcnn = DGCNN(self._config["edge_channels"], emb_dims, self.k, dynamic_graph,
-                           features)
-        self.transformer = Transformer(emb_dims, heads, ff_dims)
-
-    def config(self):
-        """Constructor arguments as JSON types; ``DCP(**net.config())`` rebuilds the network."""
-        return copy.deepcopy(self._config)
+        self.cfg = cfg = DCPConfig(**settings)
+        self.model_radius, self.k, self.coord_scale = cfg.model_radius, cfg.k, cfg.coord_scale
+        self.dgcnn = DGCNN(cfg.edge_channels, cfg.emb_dims, cfg.k, cfg.dynamic_graph, cfg.features)
+        self.transformer = Transformer(cfg.emb_dims, cfg.heads, cfg.ff_dims)
 
     def _dtype(self):
         return self.dgcnn.project[0].weight.dtype
@@ -230,8 +220,8 @@ class DCP(Surrogate):
         """``source (B, N, 3)`` -> its :class:`DCPSourceGraph` (kNN graph, and PPF for PPF inputs),
         for every rigidly moved ``X_t`` of the reverse process (``source_graph=``)."""
         check_cloud(source, "source", self.k, self._dtype())
-        idx, ppf = self.dgcnn.graph(source * self.coord_scale)  # kNN, normals, histograms: any scale
-        return DCPSourceGraph(idx=idx, ppf=ppf)
+        idx, hist = self.dgcnn.graph(source * self.coord_scale)  # kNN, normals, histograms: any scale
+        return DCPSourceGraph(idx=idx, hist=hist)
 
     def forward(self, source, model, model_features=None, source_graph=None, return_matches=False):
         """Predict ``H`` with ``transform_points(H, source) ~ model``.
@@ -251,12 +241,12 @@ class DCP(Surrogate):
         if model_features is None:
             model_features = self.encode_model(model)
         cache = self.check_model_features(model_features, model)
-        idx = ppf = None
+        idx = hist = None
         if source_graph is not None:
             graph = self.check_source_graph(source_graph, source)
-            idx, ppf = graph.idx, graph.ppf
+            idx, hist = graph.idx, graph.hist
         tf = self.transformer
-        src = self.dgcnn(source * cache.scale, idx, ppf)  # (B, N, d)
+        src = self.dgcnn(source * cache.scale, idx, hist)  # (B, N, d)
         # DCP-v2 residual update: phi_x = F_x + phi(F_x | F_m), phi_m = F_m + phi(F_m | F_x)
         src_emb, mod_emb = tf.cross_update(src, cache.features, cache.memory, cache.self_attended)
         # (B, N, M); the 1/sqrt(d) goes on the smaller factor

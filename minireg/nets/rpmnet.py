@@ -8,16 +8,13 @@ PointNet at every iteration, which anneals the matching as the clouds come toget
 
 Features (early fusion): per neighbour ``(x_i, x_j - x_i, PPF_ij)``, a shared MLP, max pooling over
 the neighbourhood, another MLP, L2-normalised. Normals are estimated here by PCA. For poses far
-from the identity, ``features="ppf"`` keeps only the (unsigned) PPF, and ``"hist+xyz"`` adds each
-point's fixed PPF histograms (:func:`~minireg.nets.common.ppf_histograms`, as DCP's ``hist`` inputs)
-after the pooling: an invariant descriptor that recognises a part at any rotation, beside the
+from the identity, ``features="hist+xyz"`` adds each point's fixed PPF histograms
+(:func:`~minireg.nets.common.ppf_histograms`, as DCP's ``hist`` inputs) after the pooling: an invariant descriptor that recognises a part at any rotation, beside the
 coordinates that let later iterations and reverse steps refine.
 
 Attention (``context_heads > 0``, not in RPM-Net): DCP's Transformer block between the features
-and the matching, so that each feature attends to both clouds, as in DCP-v2. The TUD-L
-Diff-RPMNet uses it, with the matching loss at weight 1.0: on val it learned the fixed point
-(started at the true pose, it stays there) that the local-feature runs never learned
-(``docs/training-log.md``, ``tests/benchmarks/bench_near_pose.py``).
+and the matching, so that each feature attends to both clouds, as in DCP-v2 (the TUD-L
+Diff-RPMNet uses it; why is in ``docs/training-log.md``).
 
 The source moves rigidly between iterations, so its neighbourhoods and point-pair features never
 change and the offsets and normals simply rotate; they are computed once per call. Earlier
@@ -30,7 +27,6 @@ vectors with its own backward (same result as the padded log-domain loop, see ``
 only the last iteration's transform is returned (RPM-Net's loss also weighs earlier iterations).
 """
 
-import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -38,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from minireg.geometry import weighted_procrustes
 from minireg.lie import transform_points
 from minireg.nets.attention import Transformer
 from minireg.nets.base import ModelCache, SourceGraph, Surrogate
@@ -53,11 +50,10 @@ from minireg.nets.common import (
     object_scale,
     point_pair_features,
     ppf_histograms,
-    weighted_procrustes,
 )
 from minireg.nets.sinkhorn import sinkhorn_match
 
-FEATURES = ("ppf+xyz", "ppf", "hist+xyz")
+FEATURES = ("ppf+xyz", "hist+xyz")
 
 
 @dataclass(frozen=True)
@@ -86,17 +82,15 @@ class RPMNetSourceGraph(SourceGraph):
 class PPFFeatures(nn.Module):
     """Early-fusion features: MLP over ``(xyz, offset, PPF)`` (10 channels), max over ``k``, MLP.
 
-    With ``use_xyz=False`` only the (unsigned) PPF enter (4 channels): rotation-invariant features.
     With ``hist_dim > 0`` a per-point descriptor ``(B, N, hist_dim)`` joins the pooled features.
     The output is not normalised: :class:`RPMNet` L2-normalises it, after its optional attention.
     """
 
-    def __init__(self, feat_dim, use_xyz=True, hist_dim=0):
+    def __init__(self, feat_dim, hist_dim=0):
         super().__init__()
         # per edge, no norm; the last ReLU is applied after the max (same result, max(relu) =
         # relu(max)), saving a pass over the widest per-edge tensor
-        self.use_xyz = use_xyz
-        self.prepool = mlp([10 if use_xyz else 4, feat_dim, feat_dim, 2 * feat_dim],
+        self.prepool = mlp([10, feat_dim, feat_dim, 2 * feat_dim],
                            last_act=False, norm=False)
         self.postpool = mlp([2 * feat_dim + hist_dim, 2 * feat_dim, feat_dim, feat_dim],
                             last_act=False)
@@ -104,8 +98,7 @@ class PPFFeatures(nn.Module):
     def forward(self, xyz, offsets, ppf, hist=None):
         """``xyz (B, N, 3)``, ``offsets (B, N, k, 3)``, ``ppf (B, N, k, 4)``, ``hist (B, N, H)``
         or None -> ``(B, N, F)``."""
-        x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1) \
-            if self.use_xyz else ppf
+        x = torch.cat([xyz.unsqueeze(2).expand_as(offsets), offsets, ppf], dim=-1)
         pooled = F.relu(self.prepool(x).max(dim=2).values)  # (B, N, 2F)
         if hist is not None:
             pooled = torch.cat([pooled, hist], dim=-1)
@@ -138,8 +131,9 @@ class AnnealingNet(nn.Module):
         return beta, alpha
 
 
-class RPMNet(Surrogate):
-    """RPM-Net with learned annealing, slack Sinkhorn and weighted SVD, iterated.
+@dataclass(frozen=True)
+class RPMNetConfig:
+    """The settings of an :class:`RPMNet` (its ``config()``, stored with its weights).
 
     Args:
         k: neighbours per point (features and PCA normals); paper: 64 within the radius.
@@ -153,10 +147,10 @@ class RPMNet(Surrogate):
         num_iter_reverse: inner iterations per call inside a reverse process of several steps
             (``None``: ``num_iter_train``); see :meth:`reverse_kwargs`.
         coord_scale: factor (1/metres) applied to coordinates before the feature networks.
-        features: ``"ppf+xyz"`` (RPM-Net's early fusion), ``"ppf"`` (unsigned PPF only: the
-            matching features are rotation-invariant, for poses far from the identity) or
-            ``"hist+xyz"`` (unsigned PPF with coordinates, plus fixed PPF histograms over the
-            ``k`` nearest neighbours, whatever the radius).
+        features: ``"ppf+xyz"`` (RPM-Net's early fusion) or ``"hist+xyz"`` (unsigned PPF with
+            coordinates, plus fixed PPF histograms over the ``k`` nearest neighbours, whatever
+            the radius). A PPF-only mode was tried and dropped: its reverse steps ended where one
+            call ends (``docs/training-log.md``).
         context_heads: 0 (RPM-Net's local features) or the heads of one attention block, DCP's
             Transformer of width ``F``, between the features and the matching: every point's
             feature then sees the whole of its own cloud and of the other (not in RPM-Net; see
@@ -166,54 +160,69 @@ class RPMNet(Surrogate):
             (as :class:`~minireg.nets.dcp.DCP`'s); ``radius`` stays in metres.
     """
 
+    k: int = 16
+    radius: float | None = 0.03
+    feat_dim: int = 32
+    annealing_channels: list = (32, 64, 128)
+    sinkhorn_iters: int = 5
+    num_iter_train: int = 2
+    num_iter_eval: int = 5
+    coord_scale: float = 10.0
+    features: str = "ppf+xyz"
+    context_heads: int = 0
+    num_iter_reverse: int | None = None
+    model_radius: float | None = None
+
+    def __post_init__(self):
+        if self.features not in FEATURES:
+            raise ValueError(f"'features' must be one of {FEATURES}, got {self.features!r}")
+        if self.num_iter_reverse is not None and int(self.num_iter_reverse) < 1:
+            raise ValueError(f"'num_iter_reverse' must be None or >= 1, got {self.num_iter_reverse}")
+        if min(int(self.num_iter_train), int(self.num_iter_eval)) < 1:
+            raise ValueError("'num_iter_train' and 'num_iter_eval' must be >= 1")
+        heads = int(self.context_heads)
+        if heads < 0 or (heads and int(self.feat_dim) % heads):
+            raise ValueError(f"'context_heads' must be 0 or a divisor of 'feat_dim' "
+                             f"({self.feat_dim}), got {self.context_heads}")
+        if int(self.k) < 3:
+            raise ValueError(f"'k' must be >= 3 for PCA normals, got {self.k}")
+        normal = {"k": int(self.k), "radius": None if self.radius is None else float(self.radius),
+                  "feat_dim": int(self.feat_dim),
+                  "annealing_channels": [int(c) for c in self.annealing_channels],
+                  "sinkhorn_iters": int(self.sinkhorn_iters),
+                  "num_iter_train": int(self.num_iter_train),
+                  "num_iter_eval": int(self.num_iter_eval), "coord_scale": float(self.coord_scale),
+                  "context_heads": heads,
+                  "num_iter_reverse": None if self.num_iter_reverse is None
+                  else int(self.num_iter_reverse),
+                  "model_radius": check_model_radius(self.model_radius)}
+        for name, value in normal.items():  # JSON types, as the card stores them
+            object.__setattr__(self, name, value)
+
+
+class RPMNet(Surrogate):
+    """RPM-Net with learned annealing, slack Sinkhorn and weighted SVD, iterated.
+
+    ``RPMNet(**settings)`` takes the fields of :class:`RPMNetConfig` by name (an unknown one is a
+    ``TypeError`` naming it); ``RPMNet(**net.config())`` rebuilds a network.
+    """
+
+    config_type = RPMNetConfig
     model_cache_type = RPMNetModelCache
     source_graph_type = RPMNetSourceGraph
     returns_matches = True
     weightless_options = ("num_iter_train", "num_iter_eval", "num_iter_reverse", "model_radius")
 
-    def __init__(self, k=16, radius=0.03, feat_dim=32, annealing_channels=(32, 64, 128),
-                 sinkhorn_iters=5, num_iter_train=2, num_iter_eval=5, coord_scale=10.0,
-                 features="ppf+xyz", context_heads=0, num_iter_reverse=None, model_radius=None):
+    def __init__(self, **settings):
         super().__init__()
-        if features not in FEATURES:
-            raise ValueError(f"'features' must be one of {FEATURES}, got {features!r}")
-        self._config = {"k": int(k), "radius": None if radius is None else float(radius),
-                        "feat_dim": int(feat_dim),
-                        "annealing_channels": [int(c) for c in annealing_channels],
-                        "sinkhorn_iters": int(sinkhorn_iters),
-                        "num_iter_train": int(num_iter_train), "num_iter_eval": int(num_iter_eval),
-                        "coord_scale": float(coord_scale)}
-        if min(self._config["num_iter_train"], self._config["num_iter_eval"]) < 1:
-            raise ValueError("'num_iter_train' and 'num_iter_eval' must be >= 1")
-        if num_iter_reverse is not None:  # configs without it keep their keys
-            if int(num_iter_reverse) < 1:
-                raise ValueError(f"'num_iter_reverse' must be None or >= 1, got {num_iter_reverse}")
-            self._config["num_iter_reverse"] = int(num_iter_reverse)
-        if features != "ppf+xyz":  # the minireg-synth checkpoints' configs stay as they were
-            self._config["features"] = features
-        if int(context_heads) < 0 or (context_heads and self._config["feat_dim"] % context_heads):
-            raise ValueError(f"'context_heads' must be 0 or a divisor of 'feat_dim' "
-                             f"({self._config['feat_dim']}), got {context_heads}")
-        if context_heads:  # likewise: configs without attention keep their keys
-            self._config["context_heads"] = int(context_heads)
-        self.model_radius = check_model_radius(model_radius)
-        if self.model_radius is not None:
-            self._config["model_radius"] = self.model_radius
-        if self._config["k"] < 3:
-            raise ValueError(f"'k' must be >= 3 for PCA normals, got {k}")
-        self.k, self.coord_scale = self._config["k"], self._config["coord_scale"]
-        self.unsigned = features != "ppf+xyz"  # PCA normals have no sign: invariants ignore it
-        self.hist = features == "hist+xyz"
-        self.features = PPFFeatures(self._config["feat_dim"], use_xyz=features != "ppf",
-                                    hist_dim=8 * HIST_BINS if self.hist else 0)
-        self.annealing = AnnealingNet(self._config["annealing_channels"])
-        feat_dim = self._config["feat_dim"]
-        self.context = Transformer(feat_dim, int(context_heads), 2 * feat_dim) \
-            if context_heads else None
-
-    def config(self):
-        """Constructor arguments as JSON types; ``RPMNet(**net.config())`` rebuilds the network."""
-        return copy.deepcopy(self._config)
+        self.cfg = cfg = RPMNetConfig(**settings)
+        self.model_radius, self.k, self.coord_scale = cfg.model_radius, cfg.k, cfg.coord_scale
+        self.hist = cfg.features == "hist+xyz"
+        self.unsigned = self.hist  # PCA normals have no sign: the histograms ignore it
+        self.features = PPFFeatures(cfg.feat_dim, hist_dim=8 * HIST_BINS if self.hist else 0)
+        self.annealing = AnnealingNet(cfg.annealing_channels)
+        self.context = Transformer(cfg.feat_dim, cfg.context_heads, 2 * cfg.feat_dim) \
+            if cfg.context_heads else None
 
     def reverse_kwargs(self, steps):
         """Inner iterations per call inside a ``steps``-step reverse process.
@@ -228,7 +237,7 @@ class RPMNet(Surrogate):
         """
         if steps <= 1:
             return {}
-        return {"num_iter": self._config.get("num_iter_reverse", self._config["num_iter_train"])}
+        return {"num_iter": self.cfg.num_iter_reverse or self.cfg.num_iter_train}
 
     def _dtype(self):
         return self.features.prepool[0].weight.dtype
@@ -250,10 +259,10 @@ class RPMNet(Surrogate):
         normals = estimate_normals(scaled, idx)
         offsets, ppf = point_pair_features(scaled, normals, idx, unsigned=self.unsigned)
         hist = ppf_histograms(scaled, normals, idx, HIST_BINS, ppf=ppf) if self.hist else None
-        if self._config["radius"] is None:
+        if self.cfg.radius is None:
             far = torch.zeros_like(ppf[..., 3:], dtype=torch.bool)
         else:
-            far = ppf[..., 3:] > self._config["radius"] * self.coord_scale
+            far = ppf[..., 3:] > self.cfg.radius * self.coord_scale
             offsets, ppf = offsets.masked_fill(far, 0.0), ppf.masked_fill(far, 0.0)
         return offsets, RPMNetSourceGraph(idx=idx, ppf=ppf, far=far, hist=hist)
 
@@ -318,7 +327,7 @@ class RPMNet(Surrogate):
         """
         check_pair(source, model, self.k, self._dtype())
         if num_iter is None:
-            num_iter = self._config["num_iter_train" if self.training else "num_iter_eval"]
+            num_iter = self.cfg.num_iter_train if self.training else self.cfg.num_iter_eval
         if num_iter < 1:
             raise ValueError(f"'num_iter' must be >= 1, got {num_iter}")
         if model_features is None:
@@ -359,7 +368,7 @@ class RPMNet(Surrogate):
                                   (2 * beta)[:, None, None] * feats,
                                   model_feats.transpose(-1, -2))  # (B, N, M)
         values = torch.cat([model, model.new_ones(*model.shape[:2], 1)], dim=-1)  # (B, M, 4)
-        matched = sinkhorn_match(log_alpha, values, self._config["sinkhorn_iters"])
+        matched = sinkhorn_match(log_alpha, values, self.cfg.sinkhorn_iters)
         weights = matched[..., 3]  # (B, N), match mass not sent to the slack column
         target = matched[..., :3] / (weights.unsqueeze(-1) + 1e-8)  # weighted model points
         return weighted_procrustes(source, target, weights), log_alpha

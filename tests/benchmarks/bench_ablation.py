@@ -30,8 +30,9 @@ from pathlib import Path
 import torch
 
 from minireg.data.synthetic import MINIREG_SYNTH, MINIREG_SYNTH_VAL, load_minireg_synth
-from minireg.evaluate import evaluate, table
+from minireg.evaluate import evaluate
 from minireg.experiments import PAPER_TABLE2, RETRAINED, ablation_methods, update_cards
+from minireg.tables import table
 
 
 def main():

@@ -19,7 +19,8 @@ import torch
 from tune_baselines import checked_h0  # the sibling script (this folder is on sys.path)
 
 from minireg.baselines import BaselineConfig, classical_methods, open3d_available
-from minireg.evaluate import evaluate, table
+from minireg.evaluate import evaluate
+from minireg.tables import table
 
 
 def load_test(n):

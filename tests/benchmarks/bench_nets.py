@@ -23,7 +23,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from minireg.lie import random_se3, transform_points
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.nets import build_surrogate
 from minireg.nets.attention import attend
 

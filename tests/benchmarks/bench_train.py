@@ -25,14 +25,15 @@ import torch
 from timing import add_train_step_args, train_step_row
 
 from minireg.diffusion import DiffusionConfig
-from minireg.lie import random_se3, transform_points
+from minireg.lie import transform_points
+from minireg.lie_sampling import random_se3
 from minireg.losses import surrogate_l1_loss
 from minireg.nets import build_surrogate
 from minireg.train import TrainConfig, _predict, training_inputs
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_train.json"
-ROWS = [("dcp", {}), ("dcp", {"features": "ppf"}), ("dcp", {"features": "ppf+xyz"}),
-        ("dcp", {"features": "hist+xyz"}), ("rpmnet", {}), ("rpmnet", {"features": "ppf"})]
+ROWS = [("dcp", {}), ("dcp", {"features": "hist+xyz"}), ("rpmnet", {}),
+        ("rpmnet", {"features": "hist+xyz", "context_heads": 2})]
 
 
 def _batch(batch, n_source, n_model, objects, generator):
@@ -80,7 +81,7 @@ def main():
     print(f"{'net':<8}{'features':<10}{'shared':<8}{'params':>8}{'step s':>9}{'median':>9}"
           f"{'pairs/s':>9}")
     for r in rows:
-        feats = r["config"].get("features", "xyz" if r["net"] == "dcp" else "ppf+xyz")
+        feats = r["config"]["features"]
         print(f"{r['net']:<8}{feats:<10}{'yes' if r['share_models'] else 'no':<8}"
               f"{r['parameters']:>8}{r['step_min_s']:>9.2f}{r['step_median_s']:>9.2f}"
               f"{r['pairs_per_s']:>9.1f}")

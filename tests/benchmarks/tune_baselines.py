@@ -25,7 +25,7 @@ import trimesh
 from minireg.baselines import TUNING_STAGES
 from minireg.experiments import tune_baselines
 from minireg.frames import cam_T_m2c_to_H0
-from minireg.lie import random_so3
+from minireg.lie_sampling import random_so3
 
 
 def toy_meshes():

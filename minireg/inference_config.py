@@ -1,0 +1,139 @@
+"""How a trained surrogate registers: one frozen :class:`InferenceConfig`, stored in its card.
+
+Every inference setting lives here, and nowhere else: the reverse steps (Alg. 2; 1 = one network
+call from the identity, the plain rows), the kind of the fresh inference schedule, the mean or a
+sample (Eq. 12 or Eq. 9), the points per cloud, the starts. A checkpoint's card stores the
+settings chosen for it on val as ``"inference"`` (:meth:`InferenceConfig.to_card`), and
+:meth:`~minireg.inference.Registrar.from_checkpoint` runs them, with any field overridden by name.
+
+A training run state has no card: its settings are those it trained with
+(:meth:`InferenceConfig.from_training`): the paper's reverse process for ``diffusion`` mode, one
+call otherwise, at its training points.
+
+Network options that change no weight (RPMNet's ``num_iter_reverse``) are part of the network's
+config, not of this one: they are set once with ``with_options`` and stored with the weights.
+"""
+
+import numbers
+from dataclasses import asdict, dataclass, fields, replace
+
+from .geometry import check_count
+from .schedules import SCHEDULE_KINDS
+from .starts import STARTS
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """The settings of a :class:`~minireg.inference.Registrar`.
+
+    Args:
+        steps: reverse steps, an integer >= 1 (1: a single network call from the identity).
+        schedule: ``None`` (a fresh ``steps``-step schedule of the kind the network was trained
+            with, as the reference code builds it) or the kind of that fresh schedule,
+            ``"cosine"`` or ``"linear"`` (chosen on val).
+        deterministic: Eq. 12's mean (True) or Eq. 9's sample.
+        seed: seed of the noise of a sampled reverse process.
+        n_source, n_model: if given (integers >= 1), the first ``n`` points of each cloud are used
+            (stored clouds are random draws already); ``None``: all points.
+        starts: registrations per pair from the scan turned by each of
+            :func:`~minireg.starts.start_rotations` (one of :data:`~minireg.starts.STARTS`; 1: the
+            paper's single start); the best-fitting pose is kept.
+        fit_truncation: the cap (metres, > 0) of that fit error (:func:`~minireg.starts.fit_error`).
+        model_cache_size: encoded model clouds kept between calls (an integer >= 0; 0: none).
+    """
+
+    steps: int = 5
+    schedule: str | None = None
+    deterministic: bool = True
+    seed: int = 0
+    n_source: int | None = None
+    n_model: int | None = None
+    starts: int = 1
+    fit_truncation: float = 0.02
+    model_cache_size: int = 8
+
+    def __post_init__(self):
+        check_count(self.steps, "steps")
+        if self.schedule is not None and self.schedule not in SCHEDULE_KINDS:
+            raise ValueError(f"'schedule' must be None or one of {SCHEDULE_KINDS}, "
+                             f"got {self.schedule!r}")
+        if not isinstance(self.deterministic, bool):
+            raise TypeError(f"'deterministic' must be True or False, got {self.deterministic!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
+            raise TypeError(f"'seed' must be an integer, got {self.seed!r}")
+        for name in ("n_source", "n_model"):
+            if getattr(self, name) is not None:
+                check_count(getattr(self, name), name)
+        if isinstance(self.starts, bool) or self.starts not in STARTS:
+            raise ValueError(f"'starts' must be one of {STARTS}, got {self.starts!r}")
+        cap = self.fit_truncation
+        if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
+            raise ValueError(f"'fit_truncation' must be a number of metres > 0, got {cap!r}")
+        size = self.model_cache_size
+        if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 0:
+            raise ValueError(f"'model_cache_size' must be an integer >= 0, got {size!r}")
+
+    def replace(self, **overrides):
+        """A copy with the named fields changed; ``TypeError`` naming an unknown field."""
+        unknown = sorted(set(overrides) - FIELDS)
+        if unknown:
+            raise TypeError(f"InferenceConfig has no field(s) {unknown}; its fields are "
+                            f"{sorted(FIELDS)}")
+        return replace(self, **overrides)
+
+    def to_card(self, note=None):
+        """The card's ``"inference"`` entry: every field, and ``note`` (why, e.g. "chosen on val")."""
+        entry = asdict(self)
+        if note:
+            entry["note"] = note
+        return entry
+
+    @classmethod
+    def from_card(cls, card, diffusion=None):
+        """The settings a checkpoint's card stores (its ``"inference"``), or, for a card without
+        them (a training run state's), :meth:`from_training`.
+
+        Raises:
+            ValueError: naming the card and the field, for an entry that is not an object, has an
+                unknown key, or holds a bad value.
+        """
+        name = card.get("name", card.get("run_state", {}).get("file", ""))
+        entry = card.get("inference")
+        if entry is None:
+            return cls.from_training(card, diffusion)
+        if not isinstance(entry, dict):
+            raise ValueError(f"card {name!r}: 'inference' must be an object of InferenceConfig's "  # noqa: TRY004
+                             f"fields, got {entry!r}")
+        settings = {k: v for k, v in entry.items() if k != "note"}
+        unknown = sorted(set(settings) - FIELDS)
+        if unknown:
+            raise ValueError(f"card {name!r}: 'inference' has unknown key(s) {unknown}; "
+                             f"InferenceConfig's fields are {sorted(FIELDS)}")
+        try:
+            return cls(**settings)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"card {name!r}: inference: {e}") from None
+
+    @classmethod
+    def from_training(cls, card, diffusion=None):
+        """The settings of a network as it trained: one call for ``plain`` and ``diffaug`` mode,
+        else ``diffusion``'s ``inference_steps`` reverse steps (the paper's 5), at
+        the points per cloud of its training pairs (``None``: all). ``card``: a checkpoint card
+        (``mode``, ``points``) or a run state's (its log's config and provenance)."""
+        log = card.get("run_state", {}).get("log", {})
+        mode = card.get("mode") or log.get("config", {}).get("mode")
+        points = card.get("points") or (log.get("provenance") or {}).get("points") or {}
+        steps = 1 if mode in ("plain", "diffaug") else \
+            diffusion.inference_steps if diffusion is not None else cls.steps
+        name = card.get("name", "")
+        if not isinstance(points, dict):
+            raise ValueError(f"card {name!r}: points must be an object "  # noqa: TRY004
+                             f"{{\"n_source\": N, \"n_model\": M}}, got {points!r}")
+        try:
+            return cls(steps=steps, n_source=points.get("n_source"), n_model=points.get("n_model"))
+        except ValueError as e:
+            raise ValueError(f"card {name!r}: points: {e}") from None
+
+
+#: The names of :class:`InferenceConfig`'s fields.
+FIELDS = frozenset(f.name for f in fields(InferenceConfig))
