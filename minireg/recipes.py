@@ -162,9 +162,11 @@ RECIPES = {r.name: r for r in (
         Stage("the same at a lower learning rate", 5, {**_FIRST_STEP, **_ONE_SIZE, "lr": 3e-4},
               keep="val"),
     ), export={"inference": {"schedule": "linear"}}),
-    # Not shipped yet (Table 1's LM-O RPMNet rows): TUD-L's Diff-RPMNet stages on LM's objects in
-    # clutter, each kept epoch chosen on val; stage 1 probed on val after 2 epochs (0.03 at 5 deg
-    # on 80 val targets; docs/training-log.md).
+    # Not shipped yet (Table 1's LM-O RPMNet rows): the plain row trains as the TUD-L one, longer,
+    # with the epoch kept on val; the Diff- row takes TUD-L's Diff-RPMNet stages on LM's objects
+    # in clutter, each kept epoch chosen on val (its stage-1 val probes: docs/training-log.md).
+    Recipe("lmo/rpmnet", "lmo-synth", {**_RPMNET, "mode": "plain"},
+           (Stage("from scratch", 10, keep="val"),)),
     Recipe("lmo/diff-rpmnet", "lmo-synth", {**_RPMNET, "mode": "diffusion"}, (
         Stage("from scratch", 10, keep="val"),
         Stage("the first reverse step drawn for half the pairs", 6, _FIRST_STEP, keep="val"),
