@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from .cli_args import build_parser
-from .cli_checks import export_path
+from .cli_checks import export_path, train_config_from_args
 from .data.datasets import RENDERS
 
 # ---- commands ---------------------------------------------------------------------------------
@@ -61,13 +61,11 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
 def cmd_train(args):
     if args.list_recipes or args.recipe:
         return _cmd_recipe(args)
-    from .diffusion import DiffusionConfig
-    from .train import TrainConfig, train
+    from .train import train
 
     if args.export:  # load the card writer now: a run that spans a code edit (hours, resumed
         from . import checkpoint  # noqa: F401  across sessions) exports with the code it began with
-    diffusion = _from_args(DiffusionConfig, args)
-    config = _from_args(TrainConfig, args, diffusion=diffusion, net_kwargs=args.net_kwargs or {})
+    config = train_config_from_args(args)
     render = args.data in RENDERS
     dataset = RENDERS[args.data] if render else args.dataset
     split = args.split or "train"
@@ -101,15 +99,6 @@ def cmd_train(args):
         export_checkpoint(path, net, log, **log.get("provenance", provenance))
         print(f"wrote {path} and its card {path.with_suffix('.json').name}")
     return 0
-
-
-def _from_args(cls, args, **given):
-    """A config dataclass from the flags named as its fields (the rest keep their defaults):
-    one place for the flag -> field copy, not a hand list of 17 fields."""
-    from dataclasses import fields
-
-    values = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
-    return cls(**{**values, **given})
 
 
 def _cmd_recipe(args):

@@ -101,6 +101,22 @@ BOP_RESULT_NAME = re.compile(r"[A-Za-z0-9-]+_[A-Za-z0-9]+-[A-Za-z0-9]+(_[A-Za-z0
 RECIPE_FLAGS = ("--recipe", "--out", "--limit")
 
 
+def config_from_args(cls, args, **given):
+    """A config dataclass from the flags named as its fields (the rest keep their defaults):
+    one place for the flag -> field copy, not a hand list of 17 fields."""
+    values = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
+    return cls(**{**values, **given})
+
+
+def train_config_from_args(args):
+    """The run's :class:`~minireg.train.TrainConfig` from the ``train`` flags."""
+    from .diffusion import DiffusionConfig
+    from .train import TrainConfig
+
+    return config_from_args(TrainConfig, args, diffusion=config_from_args(DiffusionConfig, args),
+                            net_kwargs=args.net_kwargs or {})
+
+
 def check_train(parser, args):
     """``train`` flags that need each other or the file system."""
     if args.list_recipes:
@@ -116,10 +132,10 @@ def check_train(parser, args):
     else:
         _check_root(parser, "--data", args.data)  # any BOP folder: a new object trains too
     _check_points(parser, args)
-    from .nets import surrogate_class
-
-    if args.match_weight and not surrogate_class(args.surrogate).returns_matches:
-        parser.error(f"argument --match-weight: {args.surrogate} returns no soft correspondences")
+    try:  # the settings' own checks, written once in TrainConfig and DiffusionConfig
+        train_config_from_args(args)
+    except (TypeError, ValueError) as e:
+        parser.error(f"train: {e}")
     if args.net_kwargs:
         _check_net_kwargs(parser, args.surrogate, args.net_kwargs)
     k = (args.net_kwargs or {}).get("k")

@@ -508,3 +508,14 @@ def test_a_full_disk_during_a_command_ends_in_one_line(monkeypatch, capsys):
     monkeypatch.setitem(cli.COMMANDS, "synth", full)
     err = _rejected(["synth"], capsys)
     assert "minireg synth: error: no space left on the device writing runs/x/last.pt" in err
+
+
+def test_train_settings_are_checked_by_their_dataclasses(monkeypatch, capsys, tmp_path):
+    """Issue 33: a check of the settings is written once, in TrainConfig; the flags' check runs it
+    and reports it as a usage error, before any data is built."""
+    from minireg.nets.rpmnet import RPMNet
+
+    monkeypatch.setattr(RPMNet, "returns_matches", False)
+    err = _rejected(["train", "--surrogate", "rpmnet", "--match-weight", "0.1", "--out",
+                     str(tmp_path / "run")], capsys)
+    assert "train: match_weight needs soft correspondences, which 'rpmnet' does not return" in err
