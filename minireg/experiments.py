@@ -209,6 +209,34 @@ def ablation_methods(model="dcp", block="top", seed=0):
                      f"{' or '.join(RETRAINED)}")
 
 
+#: The summary keys of Table 2's columns, in the paper's order.
+TABLE2_KEYS = ("re_5deg", "re_10deg", "te_1cm", "te_2cm")
+
+
+def table2_beside_paper(rows):
+    """Our Table 2 rows beside the paper's, as a markdown table.
+
+    Args:
+        rows: ``{row name: (summary, pairs)}``: a result's :meth:`~minireg.results.EvalResult.summary`
+            (its fractions under :data:`TABLE2_KEYS`) and the number of pairs it was measured on.
+    Returns:
+        One line per row: our four fractions, then the paper's four on each of its three
+        datasets (:data:`PAPER_TABLE2`; ``-`` where the paper has no such row).
+    """
+    datasets = (("TUD-L", "TUD-L"), ("LINEMOD", "LINEMOD"), ("Occluded-LINEMOD", "LM-O"))
+    head = ["Method", "pairs", "5°", "10°", "1cm", "2cm",
+            *(f"paper {short} (5° / 10° / 1cm / 2cm)" for _, short in datasets)]
+    lines = ["| " + " | ".join(head) + " |",
+             "|:--|--:|--:|--:|--:|--:|" + ":--|" * len(datasets)]
+    for row, (summary, pairs) in rows.items():
+        paper = PAPER_TABLE2.get(row)
+        cells = [row, str(pairs), *(f"{summary[k]:.2f}" for k in TABLE2_KEYS)]
+        cells += [" / ".join(f"{v:.2f}" for v in paper[name]) if paper else "-"
+                  for name, _ in datasets]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 # ---- reading a Table 1 result -----------------------------------------------------------------
 
 def paired_line(result, plain, diff):

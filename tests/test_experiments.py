@@ -291,3 +291,20 @@ def test_a_bad_card_entry_is_named(entry, says):
     card = {"name": "mine", **entry}
     with pytest.raises(ValueError, match=f"card 'mine': {says}"):
         InferenceConfig.from_card(card, DiffusionConfig())
+
+
+def test_table2_beside_paper_puts_every_paper_column_next_to_ours():
+    ours = {"re_5deg": 0.5, "re_10deg": 0.75, "te_1cm": 0.8, "te_2cm": 0.9}
+    text = experiments.table2_beside_paper({"Random infer.": (ours, 80), "2 steps": (ours, 80)})
+    lines = text.splitlines()
+    assert len(lines) == 4 and lines[0].count("paper") == 3
+
+    def cells(line):
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    random, two = cells(lines[2]), cells(lines[3])
+    assert random[:6] == ["Random infer.", "80", "0.50", "0.75", "0.80", "0.90"]
+    paper = experiments.PAPER_TABLE2["Random infer."]
+    assert random[6:] == [" / ".join(f"{v:.2f}" for v in paper[d])
+                          for d in ("TUD-L", "LINEMOD", "Occluded-LINEMOD")]
+    assert two[6:] == ["-", "-", "-"]  # the paper's Table 2 has no such row
