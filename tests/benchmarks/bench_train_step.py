@@ -34,13 +34,14 @@ from timing import add_train_step_args, train_step_row  # imports no minireg: ru
 import minireg
 from minireg.diffusion import DiffusionConfig
 from minireg.lie import transform_points
+from minireg.losses import surrogate_l1_loss
+from minireg.nets import build_surrogate
+from minireg.train import training_inputs
+
 try:  # where random_se3 lives since 2026-12-24; older commits have it in minireg.lie
     from minireg.lie_sampling import random_se3
 except ImportError:
     from minireg.lie import random_se3
-from minireg.losses import surrogate_l1_loss
-from minireg.nets import build_surrogate
-from minireg.train import training_inputs
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_train_step.json"
 
