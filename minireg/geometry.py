@@ -113,7 +113,15 @@ def check_cloud_pair(source, model, fn=None):
                          f"{source.shape[0]} and {model.shape[0]}")
 
 
+def check_integer(value, name, minimum=None):
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer (not a bool), and at
+    least ``minimum`` if given: the one integer check of the library's settings."""
+    at_least = "" if minimum is None else f" >= {minimum}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or \
+            (minimum is not None and value < minimum):
+        raise ValueError(f"'{name}' must be an integer{at_least}, got {value!r}")
+
+
 def check_count(value, name):
     """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer >= 1."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"'{name}' must be an integer >= 1, got {value!r}")
+    check_integer(value, name, 1)

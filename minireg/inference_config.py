@@ -17,9 +17,9 @@ config, not of this one: they are set once with ``with_options`` and stored with
 import numbers
 from dataclasses import asdict, dataclass, fields, replace
 
-from .geometry import check_count
+from .geometry import check_count, check_integer
 from .schedules import SCHEDULE_KINDS
-from .starts import STARTS
+from .starts import check_starts
 
 
 @dataclass(frozen=True)
@@ -59,19 +59,15 @@ class InferenceConfig:
                              f"got {self.schedule!r}")
         if not isinstance(self.deterministic, bool):
             raise TypeError(f"'deterministic' must be True or False, got {self.deterministic!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
-            raise TypeError(f"'seed' must be an integer, got {self.seed!r}")
+        check_integer(self.seed, "seed")
         for name in ("n_source", "n_model"):
             if getattr(self, name) is not None:
                 check_count(getattr(self, name), name)
-        if isinstance(self.starts, bool) or self.starts not in STARTS:
-            raise ValueError(f"'starts' must be one of {STARTS}, got {self.starts!r}")
+        check_starts(self.starts)
         cap = self.fit_truncation
         if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
             raise ValueError(f"'fit_truncation' must be a number of metres > 0, got {cap!r}")
-        size = self.model_cache_size
-        if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 0:
-            raise ValueError(f"'model_cache_size' must be an integer >= 0, got {size!r}")
+        check_integer(self.model_cache_size, "model_cache_size", 0)
 
     def replace(self, **overrides):
         """A copy with the named fields changed; ``TypeError`` naming an unknown field."""

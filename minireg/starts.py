@@ -16,12 +16,25 @@ measured on 200k uniform rotations, ``tests/test_starts.py`` checks the bounds).
 """
 
 import itertools
-import numbers
 
 import torch
 
+from .geometry import check_integer
+
 #: Numbers of starts there are rotation sets for (the identity, D2, T and O).
 STARTS = (1, 4, 12, 24)
+
+
+def check_starts(starts):
+    """Raise ``ValueError`` unless ``starts`` is an integer in :data:`STARTS` (4.0 is not)."""
+    try:
+        check_integer(starts, "starts")
+    except ValueError:
+        starts_ok = False
+    else:
+        starts_ok = starts in STARTS
+    if not starts_ok:
+        raise ValueError(f"'starts' must be one of {STARTS}, got {starts!r}")
 
 
 def start_rotations(starts, dtype=torch.float32, device=None):
@@ -33,8 +46,7 @@ def start_rotations(starts, dtype=torch.float32, device=None):
         the rotation matrices of the cube's rotation group (24), its tetrahedral subgroup (12),
         its half-turns about the axes with the identity (4) or the identity alone (1).
     """
-    if isinstance(starts, bool) or not isinstance(starts, numbers.Integral) or starts not in STARTS:
-        raise ValueError(f"'starts' must be one of {STARTS}, got {starts!r}")
+    check_starts(starts)
     mats = []
     for perm in itertools.permutations(range(3)):  # signed permutation matrices with det +1
         for signs in itertools.product((1.0, -1.0), repeat=3):
