@@ -1,0 +1,122 @@
+"""How much each sensor or mask perturbation costs the shipped checkpoints, on a render's val split.
+
+Issue 30, section 3. The project is scored on renders that are not its own (another renderer and
+noise model, real visible fractions); a real download differs more. Each perturbation of
+``minireg.data.perturb.PERTURBATIONS`` is applied alone to every image of the val split (a
+perturbed copy in a temporary folder, so the ordinary pair builder runs on it), and every learned
+row is scored on the same targets as on the clean split: the fraction under each threshold, and
+the change at 5 degrees against the clean split, paired (95% bootstrap interval; a target the
+perturbed split loses, too few points left, say, counts as a miss there).
+
+    python tests/benchmarks/bench_perturbations.py [--dataset tudl|lmo] [--methods Diff-DCP ...]
+        [--per-object N] [--perturbations NAME ...] [--seed 0] [--out FILE]
+
+Needs the render's val split (``MINIREG_BOP_MODELS`` for the models). Prints a table and writes
+JSON (default ``results/perturbations_DATASET_val.json``).
+"""
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from minireg.data.bop_synth import ensure_bop_synth
+from minireg.data.datasets import get_dataset, spread_per_object
+from minireg.data.pairs import build_pairs
+from minireg.data.perturb import PERTURBATIONS, perturb_split
+from minireg.evaluate import evaluate
+from minireg.experiments import TABLE2_KEYS, shipped_methods
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _key(sample):
+    return (sample["scene_id"], sample["im_id"], sample["inst_id"])
+
+
+def _pairs(root, targets, keys):
+    """The val pairs of ``root`` whose targets are in ``keys`` (in that order; a missing one is
+    ``None``), and the builder's skip counts."""
+    built = build_pairs(root, split="val", targets=targets, progress=False)
+    by_key = {_key(s): s for s in built.samples}
+    return [by_key.get(k) for k in keys], dict(built.report.skipped)
+
+
+def _hits(result, method, n, present, field="re_deg", threshold=5.0):
+    """``(n,)`` 0/1 per target: under ``threshold``; a target not present is a miss."""
+    values = np.asarray(result.values(method, field), dtype=float)
+    out = np.zeros(n)
+    out[np.flatnonzero(present)] = values < threshold
+    return out
+
+
+def _paired(clean, other, rng, draws=2000):
+    d = other - clean
+    idx = rng.integers(len(d), size=(draws, len(d)))
+    means = d[idx].mean(axis=1)
+    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--dataset", choices=["tudl", "lmo"], default="tudl")
+    p.add_argument("--methods", nargs="+", default=["Diff-DCP", "Diff-RPMNet"])
+    p.add_argument("--per-object", type=int, default=None,
+                   help="N val targets per object, evenly spaced (default: all)")
+    p.add_argument("--perturbations", nargs="+", default=list(PERTURBATIONS),
+                   choices=list(PERTURBATIONS))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    entry = get_dataset(args.dataset)
+    root = ensure_bop_synth(entry.render, "val", progress=False)
+    targets = "val_targets_bop19.json"
+    methods, missing = shipped_methods(args.methods, folder=entry.checkpoints)
+    if missing:
+        print(f"no shipped checkpoint for {missing}: skipped")
+    clean = build_pairs(root, split="val", targets=targets, progress=False).samples
+    clean = spread_per_object(clean, args.per_object) if args.per_object else clean
+    keys = [_key(s) for s in clean]
+    n = len(keys)
+    rng = np.random.default_rng(args.seed)
+    rows, hits = [], {}
+    for name in ["none", *args.perturbations]:
+        with tempfile.TemporaryDirectory() as tmp:
+            if name == "none":
+                samples, skipped = list(clean), {}
+            else:
+                perturbed = perturb_split(root, Path(tmp) / "perturbed", "val", name,
+                                          seed=args.seed, targets=targets)
+                samples, skipped = _pairs(perturbed, targets, keys)
+            present = [s is not None for s in samples]
+            result = evaluate(methods, [s for s in samples if s is not None], progress=False)
+        for method in methods:
+            s = result.summary(method)
+            scale = sum(present) / n  # fractions over all n targets: a lost one is a miss
+            row = {"perturbation": name, "method": method, "targets": n, "lost": n - sum(present),
+                   "skipped": skipped, **{k: s[k] * scale for k in TABLE2_KEYS}}
+            hits[name, method] = _hits(result, method, n, present)
+            if name != "none":
+                diff, lo, hi = _paired(hits["none", method], hits[name, method], rng)
+                row["delta_5deg"] = {"diff": diff, "low": lo, "high": hi}
+            rows.append(row)
+            delta = row.get("delta_5deg")
+            change = f"{delta['diff']:+.2f} ({delta['low']:+.2f}..{delta['high']:+.2f})" \
+                if delta else ""
+            print(f"{name:<26}{method:<13}{row['lost']:>5}" +
+                  "".join(f"{row[k]:>6.2f}" for k in TABLE2_KEYS) + f"  {change}", flush=True)
+    meta = {"dataset": args.dataset, "split": "val", "targets": n, "seed": args.seed,
+            "command": "python tests/benchmarks/bench_perturbations.py " +
+                       f"--dataset {args.dataset} --methods {' '.join(args.methods)}" +
+                       (f" --per-object {args.per_object}" if args.per_object else "")}
+    out = args.out or RESULTS / f"perturbations_{args.dataset}_val.json"
+    out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
