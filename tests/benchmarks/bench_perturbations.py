@@ -115,7 +115,28 @@ def main():
                        (f" --per-object {args.per_object}" if args.per_object else "")}
     out = args.out or RESULTS / f"perturbations_{args.dataset}_val.json"
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
-    print(f"wrote {out}")
+    write_markdown(out)
+    print(f"wrote {out} and {out.with_suffix('.md').name}")
+
+
+def write_markdown(json_path):
+    """The table of ``json_path`` (this script's output) as markdown beside it (``.md``)."""
+    json_path = Path(json_path)
+    data = json.loads(json_path.read_text())
+    meta, rows = data["meta"], data["rows"]
+    title = f"# Perturbations on the {meta['dataset']} render's val split ({meta['targets']} targets)"
+    about = ("Fractions over all targets (a target the perturbed split loses counts as a miss); "
+             "the change at 5 degrees against the clean split is paired, with its 95% bootstrap "
+             "interval.")
+    lines = [title, "", f"    {meta['command']}", "", about, "",
+             "| perturbation | row | lost | 5° | 10° | 1cm | 2cm | change at 5° |",
+             "|:--|:--|--:|--:|--:|--:|--:|:--|"]
+    for r in rows:
+        d = r.get("delta_5deg")
+        change = f"{d['diff']:+.2f} ({d['low']:+.2f}..{d['high']:+.2f})" if d else ""
+        lines.append(f"| {r['perturbation']} | {r['method']} | {r['lost']} | " +
+                     " | ".join(f"{r[k]:.2f}" for k in TABLE2_KEYS) + f" | {change} |")
+    json_path.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
