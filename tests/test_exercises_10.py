@@ -50,9 +50,11 @@ def test_ex10_1_refuses_the_library(capsys):
 
 
 def test_ex10_1_reference_is_the_library():
-    for schedule, steps in ex10_ablations._RESPACE_CASES:
-        torch.testing.assert_close(_respaced_betas(schedule.alphas_cumprod, steps),
-                                   schedule.respace(steps).betas, atol=1e-12, rtol=0)
+    for seed in range(5):  # the grader's random cases
+        for _, abar, steps in ex10_ablations._respace_cases(torch.Generator().manual_seed(seed)):
+            torch.testing.assert_close(_respaced_betas(abar, steps),
+                                       ex10_ablations._respaced(abar).respace(steps).betas,
+                                       atol=1e-12, rtol=0)
 
 
 def test_ex10_1_rejects_wrong_respacing(capsys):
@@ -73,7 +75,7 @@ def test_ex10_1_rejects_wrong_respacing(capsys):
         return _respaced_betas(alphas_cumprod, steps)[1:]
 
     out = _rejects(ex10_ablations.check_respaced_betas, floored, capsys)
-    assert "cosine200 -> 5 steps: PASSED" in out and "-> 3 steps: FAILED" in out
+    assert "(whole-number times): PASSED" in out and "(times rounded): FAILED" in out
     for wrong in (fresh_cosine, subsampled_betas, no_beta0):
         _rejects(ex10_ablations.check_respaced_betas, wrong, capsys)
 

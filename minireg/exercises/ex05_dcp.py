@@ -19,38 +19,46 @@ def _edges_reference(x, W, phi_x, idx):
     return ((x_j - x[:, :, None]) @ W.T).amax(dim=2) + phi_x
 
 
-def _case(g, B, N, k, C_in, C, dtype, shuffle=False):
+def _case(seed, B, N, k, C_in, C, dtype, shuffle=False):
     """Points (a different cloud per batch element), their kNN, ``Theta``, ``Phi x`` and the
-    edge-by-edge reference."""
+    edge-by-edge reference, all from ``seed``: ``(theta_x, phi_x, idx), reference``."""
+    g = torch.Generator().manual_seed(seed)
     x = torch.randn(B, N, C_in, generator=g, dtype=dtype)
     idx = knn(x, k)
     if shuffle:  # the neighbours in any order: the max does not care
         idx = idx[..., torch.randperm(k, generator=g)]
     W = torch.randn(C, C_in, generator=g, dtype=dtype) / C_in**0.5
     phi_x = torch.randn(B, N, C, generator=g, dtype=dtype)
-    return x @ W.T, phi_x, idx, _edges_reference(x, W, phi_x, idx)
+    return (x @ W.T, phi_x, idx), lambda: _edges_reference(x, W, phi_x, idx)
+
+
+def _inputs(seed, *args):
+    return _case(seed, *args)[0]
+
+
+def _reference(seed, *args):
+    """Drawn again after the student's call: ``x`` and ``Theta`` exist only while it is computed."""
+    return _case(seed, *args)[1]()
 
 
 @grader("5.1 edgeconv_max", forbid=_FORBID)
-def check_edgeconv_max(student_fn, label):
+def check_edgeconv_max(student_fn, label, seed):
     """Grade ``student_fn(theta_x (B, N, C), phi_x (B, N, C), idx (B, N, k)) -> (B, N, C)``.
 
     Reference, built edge by edge: ``h[b, i] = max_j Theta (x[b, idx[b, i, j]] - x[b, i]) +
     phi_x[b, i]`` with ``theta_x = Theta x``, channel by channel (before EdgeConv's LayerNorm).
     """
-    g = torch.Generator().manual_seed(53)
     cases = (("a batch of two clouds", (2, 40, 6, 3, 8, torch.float64)),
              ("neighbours listed in any order", (3, 25, 5, 3, 4, torch.float64, True)),
              ("k = 1: a point's only neighbour is itself", (2, 15, 1, 3, 5, torch.float64)),
              ("features as inputs (a later layer)", (1, 30, 8, 16, 12, torch.float64)),
              ("float32", (2, 50, 10, 3, 8, torch.float32)))
-    for name, args in cases:
-        theta_x, phi_x, idx, ref = _case(g, *args)
-        got = call_student(student_fn, theta_x, phi_x, idx)
+    for i, (name, args) in enumerate(cases):
+        got = call_student(student_fn, *_inputs(seed + i, *args))
         hint = ("take, for each point i, the channel-wise max of theta_x over its neighbours, "
                 "subtract theta_x of i itself and add phi_x of i; each batch element indexes its "
                 "own points (idx[b] points into batch element b)")
         if name.startswith("k = 1"):
             hint = "with the point as its only neighbour the max term is Theta (x_i - x_i) = 0"
         atol = 1e-4 if args[5] is torch.float32 else 1e-10
-        check_close(f"{label} {name}", got, ref, hint, atol=atol, rtol=1e-5)
+        check_close(f"{label} {name}", got, _reference(seed + i, *args), hint, atol=atol, rtol=1e-5)

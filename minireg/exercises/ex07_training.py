@@ -12,8 +12,8 @@ import torch
 
 from .. import lie
 from ..diffusion import q_sample
-from ..schedules import cosine_schedule, linear_schedule
-from . import call_student, check, check_close, grader
+from ..schedules import NoiseSchedule, cosine_schedule, linear_schedule
+from . import call_student, check, check_close, fresh_seed, grader, random_betas
 
 
 def _pairs(g, B, N, dtype, max_deg=60.0, trans_scale=0.05):
@@ -34,7 +34,7 @@ def _reference(source, H0, t, schedule, eps, gamma):
 
 @grader("7.1 sample_training_pair",
         forbid=("minireg.diffusion.q_sample", "minireg.train.training_inputs"))
-def check_sample_training_pair(student_fn, label):
+def check_sample_training_pair(student_fn, label, seed):
     """Grade ``student_fn(source, H0, t, schedule, eps, gamma) -> (X_t, H_t_to_0)``.
 
     Shapes: ``source (B, N, 3)`` metres, ``H0 (B, 4, 4)``, ``t (B,)`` integers in ``1..T``,
@@ -42,7 +42,7 @@ def check_sample_training_pair(student_fn, label):
     ``X_t = T(source, H_t)`` ``(B, N, 3)`` and ``H_0 H_t^-1`` ``(B, 4, 4)``, with
     ``H_t = Exp(gamma sqrt(1 - alpha_bar_t) eps) F(sqrt(alpha_bar_t); H_0, I)`` (Eq. 5-6).
     """
-    g = torch.Generator().manual_seed(61)
+    g = torch.Generator().manual_seed(seed)
     cases = (("cosine schedule, T = 200", cosine_schedule(200), 0.1, torch.float64),
              ("linear schedule, T = 50, gamma = 0.05", linear_schedule(50), 0.05, torch.float64),
              ("float32 inputs", cosine_schedule(200), 0.1, torch.float32))
@@ -52,10 +52,10 @@ def check_sample_training_pair(student_fn, label):
         t = torch.randint(1, schedule.T + 1, (B,), generator=g)
         t[:2] = torch.tensor([1, schedule.T])
         eps = torch.randn(B, 6, generator=g, dtype=dtype)
-        ref_X, ref_target = _reference(source, H0, t, schedule, eps, gamma)
         got = call_student(student_fn, source, H0, t, schedule, eps, gamma)
         check(f"{label} {name}: returns 2 values",
               isinstance(got, (tuple, list)) and len(got) == 2, "return the pair (X_t, H_t_to_0)")
+        ref_X, ref_target = _reference(source, H0, t, schedule, eps, gamma)
         tol = {"atol": 1e-9, "rtol": 1e-7} if dtype == torch.float64 else {"atol": 2e-5, "rtol": 0}
         check_close(f"{label} {name}: X_t", got[0], ref_X,
                     "Eq. 5: H_t = Exp(gamma sqrt(1 - alpha_bar_t) eps) F, the perturbation on the "
@@ -65,19 +65,26 @@ def check_sample_training_pair(student_fn, label):
         check_close(f"{label} {name}: H_t_to_0", got[1], ref_target,
                     "Eq. 11: H_0 = H_(t->0) H_t, so the target is H_0 times the inverse of H_t "
                     "(in that order)", **tol)
+        del ref_X, ref_target
+
+
+def _plain_task_schedules(g):
+    """Cosine-like schedules of many, some and few steps and a long linear-like one (random)."""
+    T = [int(torch.randint(lo, hi, (), generator=g))
+         for lo, hi in ((150, 401), (20, 81), (3, 11), (500, 1501))]
+    kinds = ("cosine", "cosine", "cosine", "linear")
+    return [NoiseSchedule(random_betas(g, n, kind), name=f"{kind}-like, T = {n}")
+            for n, kind in zip(T, kinds)]
 
 
 @grader("7.2 plain_task_draw")
-def check_plain_task_draw(student_fn, label):
+def check_plain_task_draw(student_fn, label, seed):
     """Grade ``student_fn(schedule) -> (t, eps)``: ``t`` an int in ``1..T``, ``eps`` a ``(6,)`` tensor.
 
     Passes when Alg. 1's inputs for that draw, ``X_t`` and ``H_{t->0}``, come as close to the plain
     task's ``(X, H_0)`` as any draw can (up to a relative ``1e-6``), for every pair of a batch.
     """
-    g = torch.Generator().manual_seed(62)
-    source, H0 = _pairs(g, 32, 40, torch.float64, max_deg=45.0)
-    for schedule in (cosine_schedule(200), cosine_schedule(50), cosine_schedule(5),
-                     linear_schedule(1000)):
+    for schedule in _plain_task_schedules(torch.Generator().manual_seed(seed)):
         got = call_student(student_fn, schedule)
         check(f"{label} {schedule.name}: returns 2 values",
               isinstance(got, (tuple, list)) and len(got) == 2, "return the pair (t, eps)")
@@ -88,6 +95,9 @@ def check_plain_task_draw(student_fn, label):
         eps = torch.as_tensor(eps, dtype=torch.float64)
         check(f"{label} {schedule.name}: eps of shape (6,)", tuple(eps.shape) == (6,),
               f"eps is one unit twist (rho, phi) of shape (6,), got {tuple(eps.shape)}")
+        # a batch of pairs drawn after the call: what the draw does to them
+        source, H0 = _pairs(torch.Generator().manual_seed(fresh_seed()), 32, 40, torch.float64,
+                            max_deg=45.0)
         X_t, _ = _reference(source, H0, t, schedule, eps.expand(32, 6), 0.1)
         no_noise = torch.zeros(32, 6, dtype=torch.float64)
         best_X, _ = _reference(source, H0, schedule.T, schedule, no_noise, 0.1)

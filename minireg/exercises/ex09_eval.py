@@ -34,7 +34,7 @@ def _error_cases(g):
 
 @grader("9.1 map_per_object",
         forbid=("minireg.metrics.map_per_object", "minireg.metrics.map_at"))
-def check_map_per_object(student_fn, label):
+def check_map_per_object(student_fn, label, seed):
     """Grade ``student_fn(errors (K,), obj_ids (K,), threshold) -> {obj_id: fraction}``.
 
     ``errors`` is float64, ``obj_ids`` int64 and ``threshold`` a float; the answer maps every
@@ -42,7 +42,7 @@ def check_map_per_object(student_fn, label):
     ``error < threshold``; NaN or inf errors are misses. The reference is
     :func:`minireg.metrics.map_per_object`.
     """
-    g = torch.Generator().manual_seed(81)
+    g = torch.Generator().manual_seed(seed)
     hints = {
         "errors exactly at the threshold": "the test is strict: an error equal to the threshold "
                                            "is a miss",
@@ -100,14 +100,14 @@ def _about_z(angle_deg):
 
 
 @grader("9.2 add_s", forbid=("minireg.metrics.add_error", "minireg.metrics.pose_errors"))
-def check_add_s(student_fn, label):
+def check_add_s(student_fn, label, seed):
     """Grade ``student_fn(H_hat (B, 4, 4), H (B, 4, 4), model_points (M, 3)) -> (B,)`` metres.
 
     ADD-S: for every model point moved by ``H_hat``, the distance to the closest model point
     moved by ``H``, averaged over the points. The reference is
     :func:`minireg.metrics.add_error` with ``symmetric=True``.
     """
-    g = torch.Generator().manual_seed(82)
+    g = torch.Generator().manual_seed(seed)
     model = 0.05 * torch.randn(300, 3, generator=g, dtype=torch.float64)
     model[:, 0] *= 2.0                                   # an elongated, asymmetric blob
     H = random_se3(6, trans_scale=0.3, generator=g, dtype=torch.float64)

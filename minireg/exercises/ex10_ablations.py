@@ -9,32 +9,51 @@ import torch
 
 from .. import lie
 from ..diffusion import reverse_step
-from ..schedules import NoiseSchedule, cosine_schedule, linear_schedule
-from . import call_student, check, check_close, grader
+from ..schedules import NoiseSchedule
+from . import call_student, check, check_close, grader, random_betas
 
 # "without running any pose through reverse_step": nor through the steps it is made of
 _REVERSE = ("minireg.diffusion.reverse_step", "minireg.diffusion.register",
             "minireg.diffusion.posterior_mean", "minireg.diffusion.posterior_twist",
             "minireg.diffusion.posterior_sample")
 
-# (schedule, steps): evenly spaced times that are whole numbers, and ones that need rounding
-# (never exactly halfway, so any rounding rule to the nearest integer agrees).
-_RESPACE_CASES = ((cosine_schedule(200), 5), (cosine_schedule(200), 3), (linear_schedule(200), 7),
-                  (linear_schedule(50), 5), (cosine_schedule(50), 3), (cosine_schedule(10), 10))
+
+def _respace_cases(g):
+    """``(name, alphas_cumprod, steps)``: random schedules, respaced to times that are whole
+    numbers and to times that need rounding (odd ``steps``: never exactly halfway, so any rule
+    to the nearest integer agrees)."""
+    cases = []
+    for kind, whole in (("cosine", True), ("cosine", False), ("linear", False), ("random", False),
+                        ("cosine", False)):
+        steps = int(torch.randint(2, 9, (), generator=g)) * 2 - 1  # odd, 3..15
+        T = steps * int(torch.randint(2, 30, (), generator=g))     # a multiple of steps
+        if not whole:
+            T += int(torch.randint(1, steps, (), generator=g))     # ... and then not
+        abar = NoiseSchedule(random_betas(g, T, kind)).alphas_cumprod
+        times = "whole-number times" if whole else "times rounded"
+        cases.append((f"{kind}-like T = {T} -> {steps} steps ({times})", abar, steps))
+    abar = NoiseSchedule(random_betas(g, 10, "cosine")).alphas_cumprod
+    return cases + [("T = 10 -> 10 steps (nothing to drop)", abar, 10)]
+
+
+def _respaced(alphas_cumprod):
+    """A schedule with these ``alpha_bar`` (betas from their ratios), for ``respace``."""
+    return NoiseSchedule(torch.cat([alphas_cumprod.new_zeros(1),
+                                    1 - alphas_cumprod[1:] / alphas_cumprod[:-1]]))
 
 
 @grader("10.1 respaced_betas", forbid=("minireg.schedules.NoiseSchedule.respace",))
-def check_respaced_betas(student_fn, label):
+def check_respaced_betas(student_fn, label, seed):
     """Grade ``student_fn(alphas_cumprod (T + 1,), steps) -> betas (steps + 1,)``, float64.
 
     The reference is :meth:`minireg.schedules.NoiseSchedule.respace`: keep ``alpha_bar`` at the
     times ``tau_i = round(i T / steps)``, ``i = 0..steps``, and take ``beta_0 = 0``,
     ``beta_i = 1 - alpha_bar_{tau_i} / alpha_bar_{tau_(i-1)}``.
     """
-    for schedule, steps in _RESPACE_CASES:
-        ref = schedule.respace(steps)
-        got = call_student(student_fn, schedule.alphas_cumprod, steps)
-        name = f"{label} {schedule.name} -> {steps} steps"
+    for case, alphas_cumprod, steps in _respace_cases(torch.Generator().manual_seed(seed)):
+        got = call_student(student_fn, alphas_cumprod, steps)
+        ref = _respaced(alphas_cumprod).respace(steps)
+        name = f"{label} {case}"
         check_close(name, got, ref.betas,
                     "keep alpha_bar at evenly spaced times (rounded to whole steps, both ends "
                     "included) and turn the ratio of consecutive kept values into beta; "
@@ -43,6 +62,7 @@ def check_respaced_betas(student_fn, label):
         check_close(f"{name}: lambda_0 of the result", ours.posterior_mean_coef1,
                     ref.posterior_mean_coef1, "the posterior coefficients follow from the betas",
                     atol=1e-10, rtol=1e-8)
+        del ref
 
 
 def _oracle_fractions(schedule):
@@ -58,17 +78,23 @@ def _oracle_fractions(schedule):
 
 
 @grader("10.2 step_fractions", forbid=_REVERSE)
-def check_step_fractions(student_fn, label):
+def check_step_fractions(student_fn, label, seed):
     """Grade ``student_fn(schedule) -> s (T + 1,)``: ``H_t = Exp(s_t Log H_0)`` along Alg. 2.
 
     With a perfect surrogate and deterministic steps from ``H_T = I``, every pose stays on the
     screw path ``Exp(s Log H_0)`` from the identity to ``H_0``; ``s_t`` is the fraction of the way covered at time
     ``t`` (``s_T = 0``, ``s_0 = 1``). The reference runs :func:`minireg.diffusion.reverse_step`.
     """
-    cases = (("fresh 5-step cosine schedule", cosine_schedule(5)),
-             ("fresh 5-step linear schedule (alpha_bar_T far from 0)", linear_schedule(5)),
-             ("linear 200 respaced to 5", linear_schedule(200).respace(5)),
-             ("cosine 50", cosine_schedule(50)))
+    g = torch.Generator().manual_seed(seed)
+    T = [int(torch.randint(lo, hi, (), generator=g)) for lo, hi in ((3, 9), (3, 9), (100, 301),
+                                                                    (20, 61))]
+    cases = ((f"a fresh {T[0]}-step cosine-like schedule",
+              NoiseSchedule(random_betas(g, T[0], "cosine"))),
+             (f"a fresh {T[1]}-step linear-like schedule (alpha_bar_T far from 0)",
+              NoiseSchedule(random_betas(g, T[1], "linear"))),
+             (f"linear-like {T[2]} respaced to 5",
+              NoiseSchedule(random_betas(g, T[2], "linear")).respace(5)),
+             (f"random betas, T = {T[3]}", NoiseSchedule(random_betas(g, T[3], "random"))))
     for name, schedule in cases:
         got = call_student(student_fn, schedule)
         ref = _oracle_fractions(schedule)
@@ -77,7 +103,8 @@ def check_step_fractions(student_fn, label):
                     "one screw path, so each step mixes the two fractions with lambda_0 and "
                     "lambda_1; do not assume the pose starts on the forward chain's path",
                     atol=1e-9, rtol=1e-7)
-    got = call_student(student_fn, cosine_schedule(5))
+    T = int(torch.randint(2, 50, (), generator=g))
+    got = call_student(student_fn, NoiseSchedule(random_betas(g, T, "cosine")))
     check(f"{label} the last step lands on H_0 (s_0 = 1)",
           isinstance(got, torch.Tensor) and abs(float(got[0]) - 1.0) < 1e-9,
           "at t = 1, lambda_0 = 1 and lambda_1 = 0")
