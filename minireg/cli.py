@@ -65,7 +65,7 @@ def cmd_train(args):
 
     if args.export:  # load the card writer now: a run that spans a code edit (hours, resumed
         from . import checkpoint  # noqa: F401  across sessions) exports with the code it began with
-    config = train_config_from_args(args)
+    config = getattr(args, "train_config", None) or train_config_from_args(args)
     render = args.data in RENDERS
     dataset = RENDERS[args.data] if render else args.dataset
     split = args.split or "train"

@@ -132,8 +132,8 @@ def check_train(parser, args):
     else:
         _check_root(parser, "--data", args.data)  # any BOP folder: a new object trains too
     _check_points(parser, args)
-    try:  # the settings' own checks, written once in TrainConfig and DiffusionConfig
-        train_config_from_args(args)
+    try:  # the settings' own checks, written once in TrainConfig and DiffusionConfig; cmd_train
+        args.train_config = train_config_from_args(args)  # runs what was checked
     except (TypeError, ValueError) as e:
         parser.error(f"train: {e}")
     if args.net_kwargs:

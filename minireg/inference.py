@@ -36,6 +36,7 @@ class Registrar(RegistrationMethod):
             paper's 5 deterministic steps from one start at all points).
         surrogate_kwargs: passed to every network call; by default the network's
             ``reverse_kwargs(steps)`` (:class:`~minireg.nets.base.Surrogate`).
+        card: the checkpoint card the network comes from, kept as ``card`` (``None`` if none).
         **overrides: fields of ``config`` to change, by name (``Registrar(net, steps=1)``).
 
     The model of a known object is the same cloud for every scan of it, so its encoding
@@ -49,7 +50,8 @@ class Registrar(RegistrationMethod):
 
     batched = True  # takes (B, N, 3) stacks: the evaluation harness may time it per batch
 
-    def __init__(self, net, diffusion=None, config=None, *, surrogate_kwargs=None, **overrides):
+    def __init__(self, net, diffusion=None, config=None, *, surrogate_kwargs=None, card=None,
+                 **overrides):
         if config is not None and not isinstance(config, InferenceConfig):
             raise TypeError(f"Registrar: 'config' must be an InferenceConfig, got "
                             f"{type(config).__name__} {config!r} (steps are a keyword: "
@@ -57,6 +59,7 @@ class Registrar(RegistrationMethod):
         self.config = (config or InferenceConfig()).replace(**overrides)
         self.net = net.eval()
         self.surrogate_kwargs = surrogate_kwargs
+        self.card = card  # the checkpoint card it was built from, if any
         self.diffusion = diffusion or DiffusionConfig()
         self.start_rotations = start_rotations(self.config.starts)
         self.generator = torch.Generator().manual_seed(self.config.seed)
@@ -74,10 +77,8 @@ class Registrar(RegistrationMethod):
         (``starts=4``). Its card is kept as ``card``."""
         net, diffusion, card = load_checkpoint(name_or_path, device=device)
         config = InferenceConfig.from_card(card, diffusion)
-        registrar = cls(net, diffusion, config.replace(**overrides),
-                        surrogate_kwargs=surrogate_kwargs)
-        registrar.card = card
-        return registrar
+        return cls(net, diffusion, config.replace(**overrides), surrogate_kwargs=surrogate_kwargs,
+                   card=card)
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""

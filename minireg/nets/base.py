@@ -50,6 +50,22 @@ class SourceGraph(_Cache):
     idx: torch.Tensor
 
 
+def set_json_types(cfg, **converters):
+    """Replace each named field of the frozen dataclass ``cfg`` by ``convert(value)``, so that a
+    config holds JSON types, as a card stores them (``k=int``, ``channels=int_list``, ...)."""
+    for name, convert in converters.items():
+        object.__setattr__(cfg, name, convert(getattr(cfg, name)))
+
+
+def int_list(values):
+    return [int(v) for v in values]
+
+
+def optional(convert):
+    """``convert``, passing ``None`` through."""
+    return lambda value: None if value is None else convert(value)
+
+
 class Surrogate(nn.Module):
     """Base class of the registration networks (see the module docstring).
 

@@ -34,7 +34,7 @@ from torch import nn
 
 from minireg.geometry import weighted_procrustes
 from minireg.nets.attention import Transformer
-from minireg.nets.base import ModelCache, SourceGraph, Surrogate
+from minireg.nets.base import ModelCache, SourceGraph, Surrogate, int_list, set_json_types
 from minireg.nets.common import (
     HIST_BINS,
     check_cloud,
@@ -166,13 +166,8 @@ class DCPConfig:
         if self.emb_dims % self.heads:
             raise ValueError(f"'emb_dims' ({self.emb_dims}) must be divisible by 'heads' "
                              f"({self.heads})")
-        normal = {"k": int(self.k), "edge_channels": [int(c) for c in self.edge_channels],
-                  "emb_dims": int(self.emb_dims), "heads": int(self.heads),
-                  "ff_dims": int(self.ff_dims), "coord_scale": float(self.coord_scale),
-                  "dynamic_graph": bool(self.dynamic_graph),
-                  "model_radius": check_model_radius(self.model_radius)}
-        for name, value in normal.items():  # JSON types, as the card stores them
-            object.__setattr__(self, name, value)
+        set_json_types(self, k=int, edge_channels=int_list, emb_dims=int, heads=int, ff_dims=int,
+                       coord_scale=float, dynamic_graph=bool, model_radius=check_model_radius)
 
 
 class DCP(Surrogate):

@@ -37,7 +37,7 @@ from torch import nn
 from minireg.geometry import weighted_procrustes
 from minireg.lie import transform_points
 from minireg.nets.attention import Transformer
-from minireg.nets.base import ModelCache, SourceGraph, Surrogate
+from minireg.nets.base import ModelCache, SourceGraph, Surrogate, int_list, optional, set_json_types
 from minireg.nets.common import (
     HIST_BINS,
     check_cloud,
@@ -186,18 +186,10 @@ class RPMNetConfig:
                              f"({self.feat_dim}), got {self.context_heads}")
         if int(self.k) < 3:
             raise ValueError(f"'k' must be >= 3 for PCA normals, got {self.k}")
-        normal = {"k": int(self.k), "radius": None if self.radius is None else float(self.radius),
-                  "feat_dim": int(self.feat_dim),
-                  "annealing_channels": [int(c) for c in self.annealing_channels],
-                  "sinkhorn_iters": int(self.sinkhorn_iters),
-                  "num_iter_train": int(self.num_iter_train),
-                  "num_iter_eval": int(self.num_iter_eval), "coord_scale": float(self.coord_scale),
-                  "context_heads": heads,
-                  "num_iter_reverse": None if self.num_iter_reverse is None
-                  else int(self.num_iter_reverse),
-                  "model_radius": check_model_radius(self.model_radius)}
-        for name, value in normal.items():  # JSON types, as the card stores them
-            object.__setattr__(self, name, value)
+        set_json_types(self, k=int, radius=optional(float), feat_dim=int,
+                       annealing_channels=int_list, sinkhorn_iters=int, num_iter_train=int,
+                       num_iter_eval=int, coord_scale=float, context_heads=int,
+                       num_iter_reverse=optional(int), model_radius=check_model_radius)
 
 
 class RPMNet(Surrogate):

@@ -17,10 +17,10 @@ JSON (default ``results/perturbations_DATASET_val.json``).
 
 import argparse
 import json
+import math
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from minireg.data.bop_synth import ensure_bop_synth
@@ -29,6 +29,7 @@ from minireg.data.pairs import build_pairs
 from minireg.data.perturb import PERTURBATIONS, perturb_split
 from minireg.evaluate import evaluate
 from minireg.experiments import TABLE2_KEYS, shipped_methods
+from minireg.metrics import paired_bootstrap
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -45,19 +46,11 @@ def _pairs(root, targets, keys):
     return [by_key.get(k) for k in keys], dict(built.report.skipped)
 
 
-def _hits(result, method, n, present, field="re_deg", threshold=5.0):
-    """``(n,)`` 0/1 per target: under ``threshold``; a target not present is a miss."""
-    values = np.asarray(result.values(method, field), dtype=float)
-    out = np.zeros(n)
-    out[np.flatnonzero(present)] = values < threshold
+def _errors(result, method, n, present, field="re_deg"):
+    """``(n,)`` errors per target; a target not present is ``inf`` (a miss at any threshold)."""
+    out = torch.full((n,), math.inf, dtype=torch.float64)
+    out[torch.tensor(present)] = torch.as_tensor(result.values(method, field), dtype=torch.float64)
     return out
-
-
-def _paired(clean, other, rng, draws=2000):
-    d = other - clean
-    idx = rng.integers(len(d), size=(draws, len(d)))
-    means = d[idx].mean(axis=1)
-    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
 def main():
@@ -82,8 +75,7 @@ def main():
     clean = spread_per_object(clean, args.per_object) if args.per_object else clean
     keys = [_key(s) for s in clean]
     n = len(keys)
-    rng = np.random.default_rng(args.seed)
-    rows, hits = [], {}
+    rows, errors = [], {}
     for name in ["none", *args.perturbations]:
         with tempfile.TemporaryDirectory() as tmp:
             if name == "none":
@@ -99,10 +91,11 @@ def main():
             scale = sum(present) / n  # fractions over all n targets: a lost one is a miss
             row = {"perturbation": name, "method": method, "targets": n, "lost": n - sum(present),
                    "skipped": skipped, **{k: s[k] * scale for k in TABLE2_KEYS}}
-            hits[name, method] = _hits(result, method, n, present)
+            errors[name, method] = _errors(result, method, n, present)
             if name != "none":
-                diff, lo, hi = _paired(hits["none", method], hits[name, method], rng)
-                row["delta_5deg"] = {"diff": diff, "low": lo, "high": hi}
+                pb = paired_bootstrap(errors["none", method], errors[name, method], 5.0,
+                                      seed=args.seed)
+                row["delta_5deg"] = {k: pb[k] for k in ("diff", "low", "high")}
             rows.append(row)
             delta = row.get("delta_5deg")
             change = f"{delta['diff']:+.2f} ({delta['low']:+.2f}..{delta['high']:+.2f})" \
