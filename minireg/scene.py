@@ -3,14 +3,15 @@
 Each helper builds a three.js scene with ``meshcat.Visualizer()`` and returns its self-contained
 HTML (~0.9 MB: the viewer ships inside it). The visualizer spawns a zmq server process that would
 outlive the kernel; the helpers always stop it, even when building the scene fails. A scene opens
-framed on its clouds: :func:`camera_placement` aims meshcat's camera at their centre from a
-distance that fits them in its field of view (meshcat's default camera sits metres away, which
-leaves a 15 cm object a few pixels wide). :func:`meshcat_trajectory_html` adds a meshcat
-``Animation``: the page replays it on load, and meshcat's control panel (top right, "Animations")
-has play / pause / reset and a time slider. :func:`show_html` embeds a page in an
-``<iframe srcdoc=...>``, which works on rendered (static) notebook pages, unlike meshcat's live
-viewer. :func:`as_numpy` turns tensors or array-likes into checked numpy arrays (``minireg.viz``
-uses it too).
+framed on its clouds: :func:`camera_placement` puts meshcat's camera where they fill the height
+or the width of a ``MESHCAT_ASPECT`` page, up to a margin (meshcat's default camera sits metres
+away, which leaves a 15 cm object a few pixels wide), and every scene hides meshcat's grid and
+axes (a 20 m grid and 0.5 m axes, drawn across a 15 cm object) and paints its sky-blue gradient
+white (:func:`_plain_view`). :func:`meshcat_trajectory_html` adds a meshcat ``Animation``: the
+page replays it on load, and meshcat's control panel (top right, "Animations") has play / pause /
+reset and a time slider. :func:`show_html` embeds a page in an ``<iframe srcdoc=...>``, which
+works on rendered (static) notebook pages, unlike meshcat's live viewer. :func:`as_numpy` turns
+tensors or array-likes into checked numpy arrays (``minireg.viz`` uses it too).
 """
 
 import contextlib
@@ -28,6 +29,8 @@ MODEL_COLOR = (0.6, 0.6, 0.6)
 SOURCE_COLOR = (0.85, 0.2, 0.15)
 MESHCAT_PALETTE = (SOURCE_COLOR, (0.15, 0.45, 0.85), (0.2, 0.65, 0.3), (0.9, 0.6, 0.1))
 MESHCAT_FOV_DEG = 75.0   # vertical field of view of meshcat's default PerspectiveCamera (near 1 cm)
+MESHCAT_ASPECT = 800 / 360   # width / height of the view a scene is framed for (the screenshots')
+WHITE = (1.0, 1.0, 1.0)
 
 
 def as_numpy(x, name, shape=None):
@@ -60,52 +63,90 @@ def _stop_server(window):
             pipe.close()
 
 
-def camera_placement(points, elev=20, azim=-60, margin=1.15, min_distance=0.02):
+def camera_placement(points, elev=20, azim=-60, margin=1.1, min_distance=0.02,
+                     aspect=MESHCAT_ASPECT):
     """Where meshcat's camera must sit to frame ``points``, seen like ``viz.plot_alignment``.
 
-    meshcat's camera orbits the origin of ``/Cameras/default``; the camera object
-    ``/Cameras/default/rotated/<object>`` sits at its ``position`` property, an offset written in
+    The camera looks at ``target`` from ``target`` plus an offset; meshcat's camera object
+    ``/Cameras/default/rotated/<object>`` takes the offset as its ``position`` property, written in
     the ``rotated`` frame, which turns meshcat's z-up world into three.js' y-up
-    (world ``(x, y, z)`` is rotated ``(x, z, -y)``). The orbit centre is the centre of the points'
-    bounding box; the offset points along ``elev`` / ``azim`` (matplotlib's convention) and is the
-    shortest one that puts every point inside the cone of half-angle ``atan(tan(fov / 2) / margin)``
-    around the view axis (the vertical field of view bounds it; a page wider than tall shows more).
+    (world ``(x, y, z)`` is rotated ``(x, z, -y)``); the scenes move their drawing by ``-target``
+    (:func:`_frame_camera`). The offset points along ``elev`` / ``azim``
+    (matplotlib's convention). The camera is the nearest one, looking that way, that sees every
+    point inside the view's pyramid shrunk by ``margin``: vertical half-angle
+    ``atan(tan(fov / 2) / margin)``, horizontal ``atan(aspect tan(fov / 2) / margin)``, the
+    screen's vertical being world +z as the orbit controls keep it. In perspective, the object
+    touches both edges of the tighter direction (so it spans ``1 / margin`` of the view's width
+    or height) and is centred in the other; the orbit centre lies on the view axis, at the depth
+    of the middle of the points. Looking straight down or up, where the screen's vertical is
+    undefined, the centre is that of the points' bounding box and the vertical bound is used all
+    round.
 
     Args:
         points: ``(N, 3)`` points, metres, world (z-up) frame; ``N >= 1``, all finite.
         elev, azim: viewing direction from the centre, degrees (``elev`` above the xy plane,
             ``azim`` from +x towards +y).
-        margin: ``> 0``; above 1 it leaves room around the object (1.15: it spans ~87 % of the
-            field of view).
+        margin: ``> 0``; above 1 it leaves room around the object (1.1: it spans ~91 % of the
+            view's width or height, the points' own size aside).
         min_distance: ``> 0``, metres: the camera stays at least this far in front of every point
             (meshcat's near clipping plane is at 1 cm).
+        aspect: ``> 0``, width / height of the view framed; a narrower page crops the sides.
     Returns:
-        ``(target, offset)``: two ``(3,)`` float64 arrays, metres: the translation of
-        ``/Cameras/default`` (world frame) and the camera's ``position`` (rotated, y-up frame).
+        ``(target, offset)``: two ``(3,)`` float64 arrays, metres: the point looked at and
+        orbited around (world frame) and the camera's ``position`` relative to it (rotated, y-up
+        frame).
     """
     pts = as_numpy(points, "points", (None, 3)).astype(np.float64)
-    if not (margin > 0 and min_distance > 0):
-        raise ValueError(f"'margin' and 'min_distance' must be > 0, "
-                         f"got {margin} and {min_distance}")
+    if not (margin > 0 and min_distance > 0 and aspect > 0):
+        raise ValueError(f"'margin', 'min_distance' and 'aspect' must be > 0, "
+                         f"got {margin}, {min_distance} and {aspect}")
     if len(pts) == 0 or not np.isfinite(pts).all():
         raise ValueError(f"'points' must be a non-empty set of finite points, got {len(pts)} points"
                          f" of which {int((~np.isfinite(pts).all(1)).sum())} are not finite")
-    target = (pts.min(0) + pts.max(0)) / 2
     el, az = np.radians(elev), np.radians(azim)
     view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # world, z-up
-    along = (pts - target) @ view                                  # towards the camera
-    across = np.linalg.norm(pts - target - along[:, None] * view, axis=1)
-    tan_half = np.tan(np.radians(MESHCAT_FOV_DEG) / 2) / margin
-    distance = max((along + across / tan_half).max(), along.max() + min_distance)
+    tan_v = np.tan(np.radians(MESHCAT_FOV_DEG) / 2) / margin      # tan of the vertical half-angle
+    up = np.array([0.0, 0.0, 1.0]) - view[2] * view               # the screen's vertical
+    if np.linalg.norm(up) < 1e-9:                                  # looking along z
+        target = (pts.min(0) + pts.max(0)) / 2
+        along = (pts - target) @ view                              # towards the camera
+        across = np.linalg.norm(pts - target - along[:, None] * view, axis=1)
+        distance = max((along + across / tan_v).max(), along.max() + min_distance)
+    else:
+        up /= np.linalg.norm(up)
+        screen = np.stack([np.cross(up, view), up, view])          # (3, 3) rows: right, up, view
+        h, v, w = (pts @ screen.T).T                               # (N,) each, the view's axes
+        centre, depths = [], []               # the camera's right and up coordinates; its w
+        for x, tan in ((h, aspect * tan_v), (v, tan_v)):
+            hi, lo = (w + x / tan).max(), (w - x / tan).max()      # |x - x_c| <= tan (w_c - w)
+            centre.append(tan * (hi - lo) / 2)
+            depths.append((hi + lo) / 2)                           # nearest w_c, both tight
+        middle = (w.min() + w.max()) / 2
+        distance = max(*depths, w.max() + min_distance) - middle
+        target = screen.T @ np.array([*centre, middle])
     offset = distance * np.array([view[0], view[2], -view[1]])                  # rotated, y-up
     return target, offset
 
 
+def _plain_view(vis):
+    """Hide meshcat's grid and axes and turn its background gradient white."""
+    vis["/Grid"].set_property("visible", False)
+    vis["/Axes"].set_property("visible", False)
+    for key in ("top_color", "bottom_color"):
+        vis["/Background"].set_property(key, list(WHITE))
+
+
 def _frame_camera(vis, target, offset):
-    """Send meshcat the two commands that place its camera (see :func:`camera_placement`)."""
-    pose = np.eye(4)
-    pose[:3, 3] = target
-    vis["/Cameras/default"].set_transform(pose)
+    """Place meshcat's camera (see :func:`camera_placement`) on a plain view (:func:`_plain_view`).
+
+    meshcat's orbit controls aim the camera at the world origin (three.js' ``lookAt`` takes a
+    world point), wherever ``/Cameras/default`` is moved, so the drawing (``/meshcat``) is moved
+    by ``-target`` instead: the camera then looks at ``target`` and orbits around it.
+    """
+    _plain_view(vis)
+    shift = np.eye(4)
+    shift[:3, 3] = -np.asarray(target, dtype=np.float64)
+    vis.set_transform(shift)                                       # /meshcat, parent of the clouds
     vis["/Cameras/default/rotated/<object>"].set_property("position", offset.tolist())
 
 
@@ -177,9 +218,10 @@ def _add_clouds(vis, arrays, colors, point_size):
 def meshcat_html(clouds, colors=None, point_size=0.004):
     """A static meshcat scene of named point clouds, as one self-contained HTML page.
 
-    Starts ``meshcat.Visualizer()``, adds each cloud, places the camera on all of them
-    (:func:`camera_placement`), asks the server for ``static_html()`` and always stops the server
-    process. Never calls ``get_image()`` or ``wait()``, which block without a browser.
+    Starts ``meshcat.Visualizer()``, adds each cloud, hides the grid and axes on a white
+    background and places the camera on all of them (:func:`camera_placement`), asks the server
+    for ``static_html()`` and always stops the server process. Never calls ``get_image()`` or
+    ``wait()``, which block without a browser.
 
     Args:
         clouds: ``{name: (N, 3)}`` finite points in metres (tensors or arrays), not all empty.
@@ -238,7 +280,8 @@ def meshcat_trajectory_html(source, model, poses, seconds_per_pose=0.5, loop=Tru
     only when the steps are small). The page starts at ``poses[0]`` and plays once on load, or
     for ever when ``loop`` (holding the last pose one step before restarting); meshcat's
     "Animations" panel has play / pause / reset and a time slider in seconds. The camera frames the
-    model and the source at every pose. The server always stops, as in :func:`meshcat_html`.
+    model and the source at every pose, on the plain view of :func:`meshcat_html`. The server
+    always stops, as in :func:`meshcat_html`.
 
     Args:
         source: ``(N, 3)`` finite source points, metres, ``N >= 1``.

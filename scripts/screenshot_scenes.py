@@ -1,10 +1,14 @@
 """Screenshot every meshcat scene committed in the notebooks, as a browser shows it (not CI).
 
 Usage: `apt-get install -y chromium`, then `python scripts/screenshot_scenes.py [NN ...]
-[--out DIR] [--at-ms 8000]` (NN: notebook prefixes, default all); writes DIR/<notebook>_scene<k>.png (default DIR: /tmp/minireg-scenes) and prints
-each path. Animated scenes (`minireg.scene.meshcat_trajectory_html`) play on load: `--at-ms
-500,2000,8000` shoots each scene after each of these (virtual) times, as
-DIR/<notebook>_scene<k>_<ms>ms.png.
+[--out DIR] [--at-ms 8000] [--min-fill 0.6]` (NN: notebook prefixes, default all); writes
+DIR/<notebook>_scene<k>.png (default DIR: /tmp/minireg-scenes) and prints each path with the
+fraction of the image's width and height that the scene's drawing fills (:func:`fill_fraction`:
+the bounding box of the pixels that differ from the background; meshcat's control panel is
+hidden for the screenshot, since it is no part of the scene). Exits with status 1 when a
+screenshot fills less than `--min-fill` of both its width and its height (0 skips the check).
+Animated scenes (`minireg.scene.meshcat_trajectory_html`) play on load: `--at-ms 500,2000,8000`
+shoots each scene after each of these (virtual) times, as DIR/<notebook>_scene<k>_<ms>ms.png.
 """
 
 import argparse
@@ -17,8 +21,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+from PIL import Image
+
 ROOT = Path(__file__).resolve().parents[1]
 SRCDOC = re.compile(r'<iframe srcdoc="([^"]*)"')
+HIDE_CONTROLS = "<style>.dg.main { display: none !important; }</style>"  # dat.GUI panel
 
 
 def committed_scenes(notebook):
@@ -32,12 +40,42 @@ def committed_scenes(notebook):
     return pages
 
 
+def fill_fraction(rgb, tol=16):
+    """How much of an image its drawing fills: the bounding box of the non-background pixels.
+
+    The background of each row is the colour of its first or of its last pixel, whichever more
+    of the row's pixels match (a plain background, or a gradient from top to bottom such as
+    meshcat's default sky, survives a drawing that reaches one end of the row); a pixel is drawn
+    when it differs from its row's background by more than ``tol`` in some channel.
+
+    Args:
+        rgb: ``(H, W, 3)`` or ``(H, W, 4)`` image, uint8 (an alpha channel is ignored).
+        tol: ``>= 0``, the largest channel difference still counted as background, in 0..255.
+    Returns:
+        ``(width, height)``: the box's width over ``W`` and its height over ``H``, each in
+        ``[0, 1]``; ``(0.0, 0.0)`` for an image with nothing drawn.
+    """
+    img = np.asarray(rgb)
+    if img.ndim != 3 or img.shape[2] not in (3, 4) or min(img.shape[:2]) == 0:
+        raise ValueError(f"'rgb' must be an (H, W, 3) or (H, W, 4) image, got {img.shape}")
+    img = img[..., :3].astype(np.int16)
+    ends = img[:, [0, -1]]                                            # (H, 2, 3) candidates
+    differs = np.abs(img[:, :, None] - ends[:, None]).max(-1) > tol   # (H, W, 2)
+    background = (~differs).sum(1).argmax(-1)                         # (H,) the end matched more
+    drawn = np.take_along_axis(differs, background[:, None, None], axis=2)[..., 0]   # (H, W)
+    if not drawn.any():
+        return 0.0, 0.0
+    rows, cols = np.flatnonzero(drawn.any(1)), np.flatnonzero(drawn.any(0))
+    return (cols[-1] - cols[0] + 1) / img.shape[1], (rows[-1] - rows[0] + 1) / img.shape[0]
+
+
 def screenshot(page, png, size, browser, at_ms=8000):
     """Render ``page`` (an HTML string) with headless Chromium's software WebGL into ``png``,
-    ``at_ms`` milliseconds of virtual time after it starts loading."""
+    ``at_ms`` milliseconds of virtual time after it starts loading, meshcat's control panel
+    hidden."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "scene.html"
-        path.write_text(page)
+        path.write_text(page.replace("</head>", HIDE_CONTROLS + "</head>", 1))
         cmd = [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
                "--enable-unsafe-swiftshader", "--hide-scrollbars", f"--window-size={size}",
                f"--virtual-time-budget={int(at_ms)}", f"--user-data-dir={tmp}/profile",
@@ -55,6 +93,9 @@ def main(argv=None):
     parser.add_argument("only", nargs="*", help="notebook name prefixes (e.g. 03 04); default: all")
     parser.add_argument("--at-ms", default="8000",
                         help="comma-separated virtual times in ms, one screenshot each")
+    parser.add_argument("--min-fill", type=float, default=0.6,
+                        help="fail when a scene fills less than this fraction of both the width "
+                             "and the height (0: no check)")
     args = parser.parse_args(argv)
     try:
         times = [int(v) for v in args.at_ms.split(",")]
@@ -69,13 +110,22 @@ def main(argv=None):
                  if not args.only or nb.stem.startswith(tuple(args.only))]
     if not notebooks:
         sys.exit(f"no notebook in {ROOT / 'notebooks'} starts with any of {args.only}")
+    too_small = []
     for notebook in notebooks:
         for k, page in enumerate(committed_scenes(notebook)):
             for at_ms in times:
                 suffix = "" if len(times) == 1 else f"_{at_ms}ms"
                 png = args.out / f"{notebook.stem}_scene{k}{suffix}.png"
                 screenshot(page, png, args.size, args.browser, at_ms)
-                print(png)
+                width, height = fill_fraction(np.asarray(Image.open(png).convert("RGB")))
+                small = max(width, height) < args.min_fill
+                too_small += [png.name] if small else []
+                print(f"{png}  fills {width:.0%} of the width, {height:.0%} of the height"
+                      + (f"  < {args.min_fill:.0%}" if small else ""))
+    if too_small:
+        print(f"{len(too_small)} screenshot(s) fill less than {args.min_fill:.0%} of both the "
+              f"width and the height: {', '.join(too_small)}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

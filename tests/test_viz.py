@@ -122,26 +122,41 @@ def _page_commands(page):
 
 
 def _camera_world(target, offset):
-    """World position of meshcat's camera: ``/Cameras/default`` moved by the rotated offset."""
+    """World position of meshcat's camera: the target moved by the rotated offset."""
     rot_x_90 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # the 'rotated' node, y-up -> z-up
     return target + rot_x_90 @ offset
 
 
-def test_camera_placement_fits_the_points_in_the_field_of_view():
-    pts = np.random.default_rng(4).uniform([-0.05, 0.10, 0.30], [0.10, 0.20, 0.35], size=(400, 3))
-    target, offset = scene.camera_placement(pts)
-    np.testing.assert_allclose(target, (pts.min(0) + pts.max(0)) / 2)
+def _screen_tangents(pts, target, offset):
+    """``(horizontal, vertical)`` tangents of the points' angles off the view axis, ``(N,)``
+    each, for the camera of :func:`scene.camera_placement` (screen vertical: world +z, as meshcat's
+    orbit controls keep it)."""
     cam = _camera_world(target, offset)
-    rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
     axis = (target - cam) / np.linalg.norm(target - cam)
-    angles = np.arccos(np.clip(rays @ axis, -1, 1))
-    cone = np.arctan(np.tan(np.radians(scene.MESHCAT_FOV_DEG) / 2) / 1.15)
-    assert angles.max() == pytest.approx(cone)   # every point in view, the widest on the edge
-    assert np.linalg.norm(pts - cam, axis=1).min() > 0.02  # beyond the near plane
-    cam = _camera_world(*scene.camera_placement(pts, margin=2.0))  # further: the object spans half
-    rays = (pts - cam) / np.linalg.norm(pts - cam, axis=1, keepdims=True)
-    widest = np.arccos(np.clip(rays @ ((target - cam) / np.linalg.norm(target - cam)), -1, 1)).max()
-    assert widest == pytest.approx(np.arctan(np.tan(np.radians(scene.MESHCAT_FOV_DEG) / 2) / 2))
+    up = np.array([0.0, 0, 1]) - axis[2] * axis
+    up /= np.linalg.norm(up)
+    right = np.cross(axis, up)
+    depth = (pts - cam) @ axis
+    return ((pts - cam) @ right) / depth, ((pts - cam) @ up) / depth
+
+
+def test_camera_placement_fits_the_points_in_the_view():
+    pts = np.random.default_rng(4).uniform([-0.05, 0.10, 0.30], [0.10, 0.20, 0.35], (400, 3))
+    tan_v = np.tan(np.radians(scene.MESHCAT_FOV_DEG) / 2)
+    for margin, aspect in ((1.1, scene.MESHCAT_ASPECT), (2.0, scene.MESHCAT_ASPECT), (1.1, 0.5)):
+        target, offset = scene.camera_placement(pts, margin=margin, aspect=aspect)
+        h, v = _screen_tangents(pts, target, offset)
+        ends = {"h": (h.max() / (aspect * tan_v), -h.min() / (aspect * tan_v)),
+                "v": (v.max() / tan_v, -v.min() / tan_v)}
+        tight = max(ends, key=lambda k: max(ends[k]))
+        assert max(ends[tight]) == pytest.approx(1 / margin)   # every point in view ...
+        assert min(ends[tight]) == pytest.approx(1 / margin)   # ... touching both edges
+        dist = np.linalg.norm(pts - _camera_world(target, offset), axis=1)
+        assert dist.min() > 0.02                    # beyond the near plane
+    wide = np.array([[-0.1, 0.0, 0.0], [0.1, 0.0, 0.0]])    # across the screen seen from -y
+    near = [np.linalg.norm(scene.camera_placement(wide, elev=0, azim=-90, aspect=a)[1])
+            for a in (1.0, 2.0)]
+    assert near[1] == pytest.approx(near[0] / 2)   # twice as wide a page: half the distance
 
 
 def test_camera_placement_looks_from_elev_and_azim():
@@ -153,7 +168,7 @@ def test_camera_placement_looks_from_elev_and_azim():
     _, offset = scene.camera_placement(pts, elev=0, azim=0)  # looking along the segment
     np.testing.assert_allclose(offset, [0.1 + 0.02, 0, 0])  # min_distance beyond its near end
     target, offset = scene.camera_placement(np.array([[0.0, 0.0, 1.0]]), min_distance=0.05)
-    np.testing.assert_allclose(target, [0, 0, 1])
+    np.testing.assert_allclose(target, [0, 0, 1], atol=1e-12)
     assert np.linalg.norm(offset) == pytest.approx(0.05)
 
 
@@ -166,6 +181,8 @@ def test_camera_placement_rejects_bad_points():
         scene.camera_placement(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
     with pytest.raises(ValueError, match="'margin'"):
         scene.camera_placement(np.zeros((2, 3)), margin=0)
+    with pytest.raises(ValueError, match="'aspect' must be > 0, got 1.1, 0.02 and -1"):
+        scene.camera_placement(np.zeros((2, 3)), aspect=-1)
 
 
 def test_meshcat_html_opens_framed_on_the_clouds():
@@ -175,18 +192,34 @@ def test_meshcat_html_opens_framed_on_the_clouds():
     page = scene.meshcat_html(clouds)
     target, offset = scene.camera_placement(np.concatenate([np.asarray(c) for c in clouds.values()]))
     commands = _page_commands(page)
-    moves = [c for c in commands
-             if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
     props = [c for c in commands if c["type"] == "set_property"
              and c["path"] == "/Cameras/default/rotated/<object>" and c["property"] == "position"]
-    assert len(moves) == 1 and len(props) == 1
-    matrix = np.array(moves[0]["matrix"]).reshape(4, 4).T   # sent column-major
-    np.testing.assert_allclose(matrix[:3, :3], np.eye(3))
-    np.testing.assert_allclose(matrix[:3, 3], target, atol=1e-6)
+    assert len(props) == 1
     np.testing.assert_allclose(props[0]["value"], offset, atol=1e-6)
+    _assert_drawing_moved_by(commands, -target)   # the orbit controls look at the world origin
     assert sorted(c["path"] for c in commands if c["type"] == "set_object") == [
         "/meshcat/empty", "/meshcat/model", "/meshcat/source"]
+    _assert_plain_view(commands)
     assert _meshcat_children() == []
+
+
+def _assert_drawing_moved_by(commands, shift):
+    """``/meshcat`` (the clouds' parent) is translated by ``shift``; the camera node is not moved."""
+    assert not [c for c in commands
+                if c["type"] == "set_transform" and c["path"].startswith("/Cameras")]
+    (move,) = [c for c in commands if c["type"] == "set_transform" and c["path"] == "/meshcat"]
+    matrix = np.array(move["matrix"]).reshape(4, 4).T   # sent column-major
+    np.testing.assert_allclose(matrix[:3, :3], np.eye(3))
+    np.testing.assert_allclose(matrix[:3, 3], shift, atol=1e-6)
+
+
+def _assert_plain_view(commands):
+    """The page hides meshcat's grid and axes and paints its background white."""
+    props = {(c["path"], c["property"]): c["value"]
+             for c in commands if c["type"] == "set_property"}
+    assert props[("/Grid", "visible")] is False and props[("/Axes", "visible")] is False
+    assert props[("/Background", "top_color")] == [1, 1, 1]
+    assert props[("/Background", "bottom_color")] == [1, 1, 1]
 
 
 def test_meshcat_html_rejects_bad_clouds_before_starting_a_server():
@@ -262,9 +295,8 @@ def test_meshcat_trajectory_html_animates_the_source_along_the_poses():
         "/meshcat/model", "/meshcat/source"]
     moved = np.concatenate([source.numpy() @ h[:3, :3].T + h[:3, 3] for h in H])
     target, _ = scene.camera_placement(np.concatenate([model.numpy(), moved]))  # every pose in view
-    (camera,) = [c for c in commands
-                 if c["type"] == "set_transform" and c["path"] == "/Cameras/default"]
-    np.testing.assert_allclose(np.array(camera["matrix"]).reshape(4, 4).T[:3, 3], target, atol=1e-6)
+    _assert_drawing_moved_by(commands, -target)
+    _assert_plain_view(commands)
     assert _meshcat_children() == []
 
 
@@ -301,6 +333,37 @@ def test_meshcat_trajectory_html_rejects_bad_input_before_starting_a_server():
         with pytest.raises(ValueError, match=message):
             scene.meshcat_trajectory_html(**args)
     assert _meshcat_children() == []
+
+
+def _screenshot_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts/screenshot_scenes.py"
+    spec = importlib.util.spec_from_file_location("screenshot_scenes", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_fill_fraction_measures_the_box_of_what_is_drawn():
+    fill_fraction = _screenshot_script().fill_fraction
+    img = np.full((360, 800, 3), 255, dtype=np.uint8)                 # a white page
+    assert fill_fraction(img) == (0.0, 0.0)
+    img[90:270, 200:601] = (153, 153, 153)                             # a grey block
+    img[100, 150] = (217, 51, 38)                                      # a red point to the left
+    assert fill_fraction(img) == pytest.approx((451 / 800, 180 / 360))
+    img[300, 300] = (250, 250, 250)                                    # within tol: background
+    assert fill_fraction(img) == pytest.approx((451 / 800, 180 / 360))
+    sky = np.linspace([135, 206, 250], [25, 25, 112], 360).astype(np.uint8)   # meshcat's sky
+    grad = np.repeat(sky[:, None], 800, axis=1)
+    grad[10:20, 0:40] = 0                                              # touching the left edge
+    rgba = np.concatenate([grad, np.full((360, 800, 1), 255, np.uint8)], axis=-1)
+    assert fill_fraction(rgba) == pytest.approx((40 / 800, 10 / 360))
+    grad[180, :] = (136, 136, 136)                          # a horizon line across the page ...
+    assert fill_fraction(grad)[0] == 0.05                   # ... is that row's background
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        fill_fraction(np.zeros((4, 4)))
 
 
 def test_pose_cloud_limits_can_be_centred_on_a_pose(random_poses):
