@@ -12,6 +12,7 @@ from .checkpoint import load_checkpoint
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
 from .geometry import check_cloud_pair
+from .icp import icp
 from .inference_config import InferenceConfig
 from .lie import transform_points
 from .methods import RegistrationMethod
@@ -70,13 +71,25 @@ class Registrar(RegistrationMethod):
         self._weights_seen, self._generation = None, 0  # see _weights_generation
 
     @classmethod
-    def from_checkpoint(cls, name_or_path, device="cpu", surrogate_kwargs=None, **overrides):
+    def from_checkpoint(cls, name_or_path, device="cpu", surrogate_kwargs=None, preset=None,
+                        **overrides):
         """The registrar of a checkpoint (a shipped name such as ``"tudl/diff-dcp"``, a path, or a
         training run state) with the settings its card stores
         (:meth:`~minireg.inference_config.InferenceConfig.from_card`), fields overridden by name
-        (``starts=4``). Its card is kept as ``card``."""
+        (``starts=4``). Its card is kept as ``card``.
+
+        ``preset``: the name of a pipeline the card's ``"presets"`` holds (fields of the config
+        chosen on val, e.g. ``"best"``: several starts and ICP); ``overrides`` still win.
+        ``ValueError`` names the presets there are for any other name."""
         net, diffusion, card = load_checkpoint(name_or_path, device=device)
         config = InferenceConfig.from_card(card, diffusion)
+        if preset is not None:
+            presets = card.get("presets", {})
+            if preset not in presets:
+                raise ValueError(f"checkpoint {name_or_path!r} has no preset {preset!r}; its card "
+                                 f"names {sorted(presets) or 'none'}")
+            chosen = {k: v for k, v in presets[preset].items() if k != "note"}  # note: why
+            overrides = {**chosen, **overrides}
         return cls(net, diffusion, config.replace(**overrides), surrogate_kwargs=surrogate_kwargs,
                    card=card)
 
@@ -121,6 +134,10 @@ class Registrar(RegistrationMethod):
         source, model = source[:, :self.config.n_source], model[:, :self.config.n_model]
         _check_size(source, model)
         out = self._register(source, model, return_trajectory)
+        if self.config.refine_iters:  # ICP from the kept pose only (not in the paper)
+            H = icp(source, model, out[0] if return_trajectory else out,
+                    self.config.refine_iters, self.config.refine_max_dist)
+            out = (H, out[1]) if return_trajectory else H
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out

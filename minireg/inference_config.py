@@ -40,6 +40,9 @@ class InferenceConfig:
             paper's single start); the best-fitting pose is kept.
         fit_truncation: the cap (metres, > 0) of that fit error (:func:`~minireg.starts.fit_error`).
         model_cache_size: encoded model clouds kept between calls (an integer >= 0; 0: none).
+        refine_iters: point-to-plane ICP steps from the kept pose (:func:`minireg.icp.icp`; an
+            integer >= 0; 0: none, the paper's pipeline).
+        refine_max_dist: that ICP's match gate in metres (> 0).
     """
 
     steps: int = 5
@@ -51,6 +54,8 @@ class InferenceConfig:
     starts: int = 1
     fit_truncation: float = 0.02
     model_cache_size: int = 8
+    refine_iters: int = 0
+    refine_max_dist: float = 0.1
 
     def __post_init__(self):
         check_count(self.steps, "steps")
@@ -64,10 +69,12 @@ class InferenceConfig:
             if getattr(self, name) is not None:
                 check_count(getattr(self, name), name)
         check_starts(self.starts)
-        cap = self.fit_truncation
-        if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
-            raise ValueError(f"'fit_truncation' must be a number of metres > 0, got {cap!r}")
+        for name in ("fit_truncation", "refine_max_dist"):
+            cap = getattr(self, name)
+            if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
+                raise ValueError(f"'{name}' must be a number of metres > 0, got {cap!r}")
         check_integer(self.model_cache_size, "model_cache_size", 0)
+        check_integer(self.refine_iters, "refine_iters", 0)
 
     def replace(self, **overrides):
         """A copy with the named fields changed; ``TypeError`` naming an unknown field."""

@@ -134,6 +134,36 @@ def test_registrar_from_checkpoint_runs_its_cards_settings(tmp_path):
     torch.testing.assert_close(reg(source, model), direct(source, model), rtol=0, atol=0)
 
 
+def test_registrar_refines_the_kept_pose_with_icp_and_runs_a_cards_preset(tmp_path):
+    from minireg.icp import icp
+
+    net = tiny_net()
+    source, model = pair()
+    plain = Registrar(net, DiffusionConfig(), steps=2, starts=4)
+    refined = Registrar(net, DiffusionConfig(), steps=2, starts=4, refine_iters=7,
+                        refine_max_dist=0.05)
+    expected = icp(source, model, plain(source, model), 7, 0.05)
+    torch.testing.assert_close(refined(source, model), expected, rtol=0, atol=0)
+    H, trajectory = refined(source, model, return_trajectory=True)  # the path itself is unrefined
+    torch.testing.assert_close(H, expected, rtol=0, atol=0)
+    torch.testing.assert_close(trajectory, plain(source, model, return_trajectory=True)[1])
+
+    card = {"name": "mine", "inference": InferenceConfig(steps=2).to_card(),
+            "presets": {"best": {"starts": 4, "refine_iters": 7, "refine_max_dist": 0.05,
+                                 "note": "chosen on val"}}}
+    save_checkpoint(tmp_path / "mine.pt", net, "dcp", DiffusionConfig(), card)
+    best = Registrar.from_checkpoint(tmp_path / "mine.pt", preset="best")
+    assert best.config == InferenceConfig(steps=2, starts=4, refine_iters=7, refine_max_dist=0.05)
+    torch.testing.assert_close(best(source, model), expected, rtol=0, atol=0)
+    assert Registrar.from_checkpoint(tmp_path / "mine.pt", preset="best", starts=1).config.starts == 1
+    with pytest.raises(ValueError, match=r"no preset 'fast'; its card names \['best'\]"):
+        Registrar.from_checkpoint(tmp_path / "mine.pt", preset="fast")
+    with pytest.raises(ValueError, match="'refine_iters' must be an integer >= 0, got -1"):
+        InferenceConfig(refine_iters=-1)
+    with pytest.raises(ValueError, match="'refine_max_dist' must be a number of metres > 0"):
+        InferenceConfig(refine_max_dist=0)
+
+
 def test_registrar_rejects_bad_point_counts():
     with pytest.raises(ValueError, match="'n_source' must be an integer >= 1, got -5"):
         Registrar(tiny_net(), n_source=-5)  # would silently drop the last 5 points

@@ -10,7 +10,11 @@ version, the four columns, each object's fraction within 5 degrees, and each obj
 far misses.
 
     python tests/benchmarks/bench_refine.py [--dataset tudl|lmo] [--per-object 100]
-        [--rows Diff-DCP Diff-RPMNet] [--starts 1] [--out FILE]
+        [--rows Diff-DCP Diff-RPMNet] [--starts 1] [--icp open3d torch] [--out FILE]
+
+``--icp``: which refinement follows each row: Open3D's (:func:`minireg.baselines.refined`, one
+pair at a time, "+ ICP") and / or minireg's own batched torch ICP inside the registrar
+(:mod:`minireg.icp`, ``refine_iters``, "+ ICP (torch)").
 
 Needs the render's val split (``MINIREG_BOP_MODELS``) and Open3D. Results go to
 ``results/refine_DATASET_val.json`` (``..._val_starts12.json`` with ``--starts 12``). The "+ ICP"
@@ -31,6 +35,7 @@ from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
 from minireg.evaluate import evaluate
 from minireg.experiments import SHIPPED, shipped_methods
+from minireg.inference import Registrar
 from minireg.starts import STARTS
 
 NEAR_DEG = 20.0  # a miss up to this many degrees is "near"
@@ -52,6 +57,8 @@ def main():
     ap.add_argument("--rows", nargs="+", choices=list(SHIPPED), default=["Diff-DCP", "Diff-RPMNet"])
     ap.add_argument("--starts", type=int, choices=STARTS, default=1,
                     help="registrations per pair of each learned row (minireg.starts)")
+    ap.add_argument("--icp", nargs="+", choices=["open3d", "torch"], default=["open3d"])
+    ap.add_argument("--refine-iters", type=int, default=30, help="steps of the torch ICP")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     samples = first_per_object(load_bop_synth(args.dataset, "val", progress=False), args.per_object)
@@ -59,7 +66,8 @@ def main():
     out = {"data": f"{args.dataset} render, val split", "pairs": len(samples),
            "starts": args.starts, "near_deg": NEAR_DEG, "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                                            f"{torch.get_num_threads()} torch threads", "rows": {}}
-    tag = "" if args.starts == 1 else f"_starts{args.starts}"
+    tag = ("" if args.starts == 1 else f"_starts{args.starts}") + \
+        ("" if args.icp == ["open3d"] else "_" + "_".join(args.icp))
     dest = Path(args.out or Path(__file__).parent / "results" / f"refine_{args.dataset}_val{tag}.json")
     print(f"{out['data']}: {len(samples)} targets ({args.per_object} per object)")
     print(f"{'row':22s} | 5deg 10deg 1cm 2cm | 5deg per object | misses near/far per object | ms")
@@ -68,7 +76,12 @@ def main():
         if missing:
             print(f"{row}: no shipped checkpoint in minireg/checkpoints/{args.dataset}")
             continue
-        methods[f"{row} + ICP"] = refined(methods[row], f"{row} + ICP")
+        if "open3d" in args.icp:
+            methods[f"{row} + ICP"] = refined(methods[row], f"{row} + ICP")
+        if "torch" in args.icp:
+            methods[f"{row} + ICP (torch)"] = Registrar.from_checkpoint(
+                f"{args.dataset}/{SHIPPED[row]}", starts=args.starts,
+                refine_iters=args.refine_iters)
         result = evaluate(methods, samples, progress=False)
         for label in methods:
             miss = misses(result, label, obj_ids)
