@@ -23,7 +23,7 @@ def _fmt(v):
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
 
 
-def _render(header, rows, fmt, n_text=1):
+def render_table(header, rows, fmt, n_text=1):
     """CSV, or a padded markdown table whose first ``n_text`` columns are left-aligned."""
     if fmt == "csv":
         buf = io.StringIO()
@@ -84,7 +84,7 @@ def table(results, dataset_names=None, fmt="markdown", per_object=False, te_fiel
                 for obj, s in res.per_object(m, te_field=te_field).items():
                     row = [m, obj, s["n"], *(_fmt(s[k]) for _, k in cols)]
                     rows.append([ds, *row] if lead else row)
-        return _render(header, rows, fmt, n_text=1 + len(lead))
+        return render_table(header, rows, fmt, n_text=1 + len(lead))
     header = ["Method"]
     for ds in names:
         header += [f"{ds} {c}" if ds else c for c, _ in cols]
@@ -96,4 +96,4 @@ def table(results, dataset_names=None, fmt="markdown", per_object=False, te_fiel
             s = res.summary(m, te_field=te_field) if m in res.methods else {}
             row += [_fmt(s.get(k)) for _, k in cols]
         rows.append(row)
-    return _render(header, rows, fmt)
+    return render_table(header, rows, fmt)

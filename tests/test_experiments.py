@@ -308,3 +308,72 @@ def test_table2_beside_paper_puts_every_paper_column_next_to_ours():
     assert random[6:] == [" / ".join(f"{v:.2f}" for v in paper[d])
                           for d in ("TUD-L", "LINEMOD", "Occluded-LINEMOD")]
     assert two[6:] == ["-", "-", "-"]  # the paper's Table 2 has no such row
+
+
+# The paper's "Improvement" rows of Table 1 (Diff-X minus X, printed separately): an independent
+# check of the eight learned entries typed into PAPER_TABLE1.
+PAPER_TABLE1_IMPROVEMENT = {
+    "DCP": {"TUD-L": (0.42, 0.23, 0.69, 0.68), "LINEMOD": (0.16, 0.29, 0.54, 0.55),
+            "Occluded-LINEMOD": (0.07, 0.17, 0.27, 0.30)},
+    "RPMNet": {"TUD-L": (0.17, 0.01, 0.09, 0.05), "LINEMOD": (0.13, 0.29, 0.29, 0.27),
+               "Occluded-LINEMOD": (0.09, 0.16, 0.14, 0.12)},
+}
+
+
+def test_paper_table1_rows_agree_with_its_improvement_rows_and_table2():
+    rows = experiments.PAPER_TABLE1
+    for plain, gains in PAPER_TABLE1_IMPROVEMENT.items():
+        for dataset, gain in gains.items():
+            diff = [d - p for d, p in zip(rows[f"Diff-{plain}"][dataset], rows[plain][dataset],
+                                          strict=True)]
+            assert diff == pytest.approx(gain, abs=1e-9), (plain, dataset)
+    assert set(experiments.SHIPPED) <= set(rows) and {"ICP", "FGR"} <= set(rows)
+    for row, blocks in rows.items():
+        assert set(blocks) <= set(experiments.TABLE1_DATASETS), row
+        assert all(len(v) == 4 and all(0 <= x <= 1 for x in v) for v in blocks.values()), row
+    assert set(rows["RIENet"]) == {"TUD-L"}  # the paper reports it on TUD-L only
+    assert rows["ICP"]["TUD-L"] == (0.02, 0.02, 0.01, 0.14)  # REFERENCE.md's classical row
+    # Table 2's plain and default rows are Table 1's DCP and Diff-DCP
+    assert experiments.PAPER_TABLE2["DCP"] == rows["DCP"]
+    assert experiments.PAPER_TABLE2["DCP+DiffAug+Rev."] == rows["Diff-DCP"]
+
+
+class _Block:
+    """An EvalResult's two pieces that table1_beside_paper reads: methods and summaries."""
+
+    def __init__(self, summaries):
+        self.methods, self.summaries, self.te_fields = list(summaries), summaries, set()
+
+    def summary(self, row, te_field="te_cm"):
+        self.te_fields.add(te_field)
+        return self.summaries[row]
+
+
+def test_table1_beside_paper_interleaves_ours_and_the_papers_and_dashes_what_is_missing():
+    ours = {"n": 40, "re_5deg": 0.5, "re_10deg": 0.75, "te_1cm": 0.8, "te_2cm": 0.9, "add_01d": 0.1}
+    block = _Block({"Diff-DCP": ours, "RANSAC + ICP": ours})
+    text = experiments.table1_beside_paper(block, "Occluded-LINEMOD",
+                                           rows=["DCP", "Diff-DCP", "RANSAC + ICP"])
+    assert block.te_fields == {"te_cam2_cm2"}  # the paper code's TE: squared, camera frame
+
+    def cells(line):
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    head, _, dcp, diff, ransac = (cells(line) for line in text.splitlines())
+    assert head == ["Method", "pairs", "5°", "paper", "10°", "paper", "1cm² (cam)", "paper",
+                    "2cm² (cam)", "paper"]
+    paper = [f"{v:.2f}" for v in experiments.PAPER_TABLE1["Diff-DCP"]["Occluded-LINEMOD"]]
+    assert diff == ["Diff-DCP", "40", "0.50", paper[0], "0.75", paper[1], "0.80", paper[2],
+                    "0.90", paper[3]]
+    assert dcp[:3] == ["DCP", "—", "—"] and dcp[3::2] == ["0.03", "0.12", "0.11", "0.27"]
+    assert dcp[4::2] == ["—"] * 3  # no checkpoint: ours dashed, the paper's row kept
+    assert ransac[3::2] == ["—"] * 4  # not a row of the paper
+    # every row of the result by default; plain cm with the Euclidean TE; a block that did not run
+    plain = experiments.table1_beside_paper(block, "TUD-L", te_field="te_cm").splitlines()
+    assert [cells(line)[0] for line in plain[2:]] == ["Diff-DCP", "RANSAC + ICP"]
+    assert cells(plain[0])[6] == "1cm" and block.te_fields == {"te_cam2_cm2", "te_cm"}
+    none = experiments.table1_beside_paper(None, "LINEMOD", rows=["RIENet", "ICP"]).splitlines()
+    assert cells(none[2])[1:] == ["—"] * 9  # RIENet: the paper reports TUD-L only
+    assert cells(none[3])[3::2] == ["0.00", "0.01", "0.04", "0.27"]
+    with pytest.raises(ValueError, match="dataset must be one of"):
+        experiments.table1_beside_paper(block, "LM-O")
