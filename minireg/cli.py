@@ -160,7 +160,8 @@ def cmd_eval(args):
         methods, notes = table1_methods(args.methods, entry.checkpoints, not args.no_baselines,
                                         args.starts, checkpoints=chosen, refine=args.refine,
                                         steps=args.steps,
-                                        inference_schedule=args.inference_schedule)
+                                        inference_schedule=args.inference_schedule,
+                                        preset=args.preset)
     except (FileNotFoundError, TypeError, ValueError) as e:
         if not chosen:  # the shipped rows alone raise none of these: a bug, not a bad flag
             raise

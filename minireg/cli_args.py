@@ -207,6 +207,9 @@ def build_parser():
     e.add_argument("--refine", action="store_true",
                    help="also run each learned row followed by point-to-plane ICP from its pose "
                         "('<row> + ICP' rows; not in the paper; needs Open3D)")
+    e.add_argument("--preset", default=None, metavar="NAME",
+                   help="also run the pipeline NAME that a learned row's card holds (its "
+                        "'presets', chosen on val, e.g. 'best': starts and ICP), as '<row> (NAME)'")
     e.add_argument("--limit", type=positive_int, default=None,
                    help="use only the first N pairs")
     e.add_argument("--batch-size", type=positive_int, default=1,

@@ -64,12 +64,7 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
         elif not checkpoint_path(ckpt).exists():
             missing.append(row)
             continue
-        overrides = {"starts": starts}
-        if row.startswith("Diff-"):
-            overrides.update({"steps": steps} if steps else {})
-            overrides.update({"schedule": inference_schedule} if inference_schedule else {})
-        else:  # one call, whatever a run state's mode says (DiffAug trains as diffusion)
-            overrides.update(steps=1, schedule=None)
+        overrides = {"starts": starts, **_row_settings(row, steps, inference_schedule)}
         method = Registrar.from_checkpoint(ckpt, **overrides)
         network = surrogate_class(stem.removeprefix("diff-"))
         if not isinstance(method.net, network):
@@ -79,8 +74,36 @@ def shipped_methods(names=None, steps=None, folder="", starts=1, checkpoints=Non
     return methods, missing
 
 
+def _row_settings(row, steps=None, inference_schedule=None):
+    """The registrar settings a row fixes: ``Diff-*`` rows the given steps and schedule kind (if
+    any), plain rows one call, whatever a run state's mode says (DiffAug trains as diffusion)."""
+    if not row.startswith("Diff-"):
+        return {"steps": 1, "schedule": None}
+    return {**({"steps": steps} if steps else {}),
+            **({"schedule": inference_schedule} if inference_schedule else {})}
+
+
+def preset_methods(rows, preset, folder=""):
+    """The pipeline ``preset`` of each shipped row in ``rows`` whose card names it (its
+    ``"presets"``, chosen on val: several starts, ICP, ...), as rows ``"<row> (<preset>)"``.
+
+    Returns:
+        ``(methods, missing)``: ``{"<row> (<preset>)": registrar}`` and the rows without it.
+    """
+    methods, missing = {}, []
+    for row in rows:
+        ckpt = f"{folder}/{SHIPPED[row]}" if folder else SHIPPED[row]
+        card = json.loads(checkpoint_path(ckpt).with_suffix(".json").read_text())
+        if preset in card.get("presets", {}):
+            methods[f"{row} ({preset})"] = Registrar.from_checkpoint(ckpt, preset=preset,
+                                                                     **_row_settings(row))
+        else:
+            missing.append(row)
+    return methods, missing
+
+
 def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None,
-                   refine=False, steps=None, inference_schedule=None):
+                   refine=False, steps=None, inference_schedule=None, preset=None):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
 
     Args:
@@ -93,6 +116,8 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
             ``"<row> + ICP"`` after it (:func:`~minireg.baselines.refined`; not in the paper).
         steps: reverse steps of the ``Diff-*`` rows (``None``: their cards', the paper's 5).
         inference_schedule: the kind of their inference schedule (``None``: their cards').
+        preset: also run the pipeline of this name that a shipped row's card holds
+            (:func:`preset_methods`), as a row ``"<row> (<preset>)"`` after the row.
     Returns:
         ``(methods, notes)``: ``{row: method}`` and the lines saying what was left out and why.
     """
@@ -100,6 +125,16 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
                                        checkpoints=checkpoints,
                                        inference_schedule=inference_schedule)
     notes = [f"note: no shipped checkpoint for {', '.join(missing)}"] if missing else []
+    if preset is not None:
+        shipped = [row for row in methods if row not in (checkpoints or {})]
+        extra, without = preset_methods(shipped, preset, folder)
+        learned, methods = methods, {}
+        for row, method in learned.items():  # each preset row right after its row
+            methods[row] = method
+            if f"{row} ({preset})" in extra:
+                methods[f"{row} ({preset})"] = extra[f"{row} ({preset})"]
+        if without:
+            notes.append(f"note: no preset {preset!r} in the cards of {', '.join(without)}")
     if refine or baselines:
         from . import baselines as classical_rows  # imports Open3D, which prints in Jupyter
     if refine and classical_rows.open3d_available():

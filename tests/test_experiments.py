@@ -47,6 +47,23 @@ def test_chosen_checkpoints_replace_the_shipped_rows_and_must_fit_them(tmp_path,
         experiments.shipped_methods(checkpoints={"ICP": tmp_path / "mine.pt"})
 
 
+def test_a_cards_preset_runs_as_its_own_row_after_the_row(tmp_path, monkeypatch):
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path)
+    dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
+    best = {"starts": 4, "refine_iters": 5, "note": "chosen on val"}
+    checkpoint.save_checkpoint(tmp_path / "tudl" / "dcp.pt", dcp, "dcp", DiffusionConfig(),
+                               {"name": "tudl/dcp", "presets": {"best": best}})
+    checkpoint.save_checkpoint(tmp_path / "tudl" / "diff-dcp.pt", dcp, "dcp", DiffusionConfig(),
+                               {"name": "tudl/diff-dcp"})
+    methods, notes = experiments.table1_methods(["DCP", "Diff-DCP"], folder="tudl",
+                                                baselines=False, preset="best")
+    assert list(methods) == ["DCP", "DCP (best)", "Diff-DCP"]
+    assert notes == ["note: no preset 'best' in the cards of Diff-DCP"]
+    config = methods["DCP (best)"].config
+    assert (config.starts, config.refine_iters, config.steps) == (4, 5, 1)
+    assert methods["DCP"].config.refine_iters == 0  # the row itself stays the paper's
+
+
 def test_steps_set_the_reverse_steps_of_the_diff_rows_only(tmp_path, monkeypatch):
     monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", tmp_path / "none")  # nothing shipped
     dcp = build_surrogate("dcp", k=4, edge_channels=[8], emb_dims=8, heads=1, ff_dims=8)
