@@ -415,3 +415,17 @@ def test_nan_weights_give_misses_not_a_linalg_error():
         result = evaluate({"nan": Registrar(net, DiffusionConfig(), steps=2)}, [sample],
                           progress=False, warmup=0)
     assert result.invalid == {"nan": 1} and result.errors["nan"]["re_deg"] == [None]
+
+
+def test_every_shipped_preset_builds_its_registrar():
+    cards = sorted(CHECKPOINT_DIR.rglob("*.json"))
+    presets = [(card, name) for card in cards for name in json.loads(card.read_text()).get("presets", {})]
+    assert presets, "no shipped card names a preset"
+    for card, name in presets:
+        shipped = card.relative_to(CHECKPOINT_DIR).with_suffix("").as_posix()
+        entry = json.loads(card.read_text())["presets"][name]
+        assert entry.get("note"), f"{shipped}: preset {name!r} says nothing of how it was chosen"
+        config = Registrar.from_checkpoint(shipped, preset=name).config
+        for field, value in entry.items():
+            if field != "note":
+                assert getattr(config, field) == value, (shipped, name, field)
