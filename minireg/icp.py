@@ -16,8 +16,9 @@ the near misses; ``tests/benchmarks/bench_refine.py`` on val). ICP pulls such a 
 The same objective and gate as the "+ ICP" rows of :mod:`minireg.baselines`, which run Open3D one
 pair at a time; here the solve runs for a whole batch in torch, without Open3D, so
 :class:`~minireg.inference.Registrar` can refine its own output (``refine_iters``). The nearest
-neighbours come from one k-d tree per model cloud (scipy's ``cKDTree``: a dense distance matrix
-cost ten times more). What differs from Open3D: the model normals come from the ``k`` nearest
+neighbours come from one k-d tree per model cloud (scipy's ``cKDTree``: 0.36 ms per step for 512
+scan and 1024 model points here, where a dense float32 distance matrix took 1.3 ms and
+``torch.cdist`` in float64 2.4 ms). What differs from Open3D: the model normals come from the ``k`` nearest
 model points (Open3D: a 1.5 cm radius, at most 30 points) and nothing is voxel down-sampled. A
 pair with fewer than six matches keeps its pose.
 """
