@@ -221,6 +221,17 @@ def _commit():
     return head + ("+dirty" if dirty else "")
 
 
+def _note_commit(begun):
+    """Record in ``begun`` (a stage's ``begun.json``) the commit this run of the stage trains
+    with: ``commit`` is the first, ``commits`` every one in order (a stage resumed after a code
+    change trained with both)."""
+    seen = json.loads(begun.read_text()) if begun.exists() else {"commit": _commit()}
+    commits = seen.setdefault("commits", [seen["commit"]])
+    if commits[-1] != (now := _commit()):
+        commits.append(now)
+    write_text_atomic(begun, json.dumps(seen))
+
+
 def run_recipe(name, out_dir, progress=True, device=None, limit=None):
     """Grow the checkpoint of recipe ``name`` in ``out_dir``; returns the exported card.
 
@@ -228,7 +239,8 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
     done, writes ``kept.json`` (the weights kept and, for ``keep="val"``, every kept epoch's val
     score); a stage with ``kept.json`` is not run again. The kept weights of the last stage are
     exported as ``out_dir/{checkpoint}.pt`` with its card (``recipe``: its name, the commit at
-    export, and each stage as run, with the commit it began at).
+    export, and each stage as run: the commit it began at and every commit it trained at, its
+    ``train_config`` and the epochs its kept weights completed).
     ``limit``: train on the first pairs only (a smoke run; the card says so).
     """
     recipe = get_recipe(name)
@@ -238,11 +250,10 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
     for k, stage in enumerate(recipe.stages, start=1):
         folder = out_dir / f"stage{k}"
         kept_file = folder / "kept.json"
-        begun = folder / "begun.json"  # the code a stage trained with: its first commit
+        begun = folder / "begun.json"  # the code a stage trained with: every commit it ran at
         if not kept_file.exists():
-            if not begun.exists():
-                folder.mkdir(parents=True, exist_ok=True)
-                write_text_atomic(begun, json.dumps({"commit": _commit()}))
+            folder.mkdir(parents=True, exist_ok=True)
+            _note_commit(begun)
             config = recipe.config(k - 1, init=init, keep_epochs=stage.keep == "val",
                                    checkpoint_minutes=5.0)
             dataset = training_set(recipe, k - 1, limit)
@@ -265,10 +276,14 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
         kept = json.loads(kept_file.read_text())
         init = str(folder / kept["file"])
         run = read_checkpoint(Path(init))["run_state"]
-        began = json.loads(begun.read_text())["commit"] if begun.exists() else None
+        began = json.loads(begun.read_text()) if begun.exists() else {"commit": None}
+        log = run["log"]
         stages.append({"stage": k, "note": stage.note, "changes": _plain(stage.changes),
-                       "epochs": stage.epochs, "kept": kept, "begun_at_commit": began,
-                       "wall_minutes": round(run["log"]["wall_s"] / 60, 2)})
+                       "epochs": stage.epochs, "kept": kept, "begun_at_commit": began["commit"],
+                       "trained_at_commits": began.get("commits", [began["commit"]]),
+                       "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
+                       "train_config": log["config"],
+                       "wall_minutes": round(log["wall_s"] / 60, 2)})
     card_extra = {"recipe": {"name": name, "commit": _commit(), "stages": stages,
                              **({"limit": limit} if limit else {})}}
     path = out_dir / f"{Path(recipe.checkpoint).name}.pt"

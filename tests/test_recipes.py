@@ -41,7 +41,7 @@ def test_most_recipes_have_a_shipped_checkpoint():
 def test_a_recipe_agrees_with_the_stages_its_card_records(name):
     recipe = recipes.RECIPES[name]
     card = _card(recipe)
-    runs = card.get("stages") or [card]
+    runs = card.get("stages") or card["recipe"].get("stages") or [card]  # by hand, grown, one
     assert len(runs) == len(recipe.stages)
     for k, run in enumerate(runs):
         config, stored = recipe.config(k), run["train_config"]
@@ -125,3 +125,15 @@ def test_run_recipe_runs_each_stage_from_the_last_ones_kept_weights(tmp_path, mo
     assert json.loads((tmp_path / "tiny.json").read_text())["recipe"] == card["recipe"]
     again = recipes.run_recipe(TINY.name, tmp_path, progress=False)  # every stage done: no training
     assert scored == [["epoch001.pt", "epoch002.pt"]] and again["recipe"] == card["recipe"]
+    first, second = card["recipe"]["stages"]
+    assert second["train_config"]["lr"] == 3e-4 and second["epochs_completed"] == 1  # kept epoch 1
+    assert first["trained_at_commits"] == [first["begun_at_commit"]]
+
+
+def test_a_stage_resumed_at_another_commit_names_both(tmp_path, monkeypatch):
+    begun = tmp_path / "begun.json"
+    for commit in ("aaa1111", "aaa1111", "bbb2222+dirty"):  # start, resume, resume after a change
+        monkeypatch.setattr(recipes, "_commit", lambda c=commit: c)
+        recipes._note_commit(begun)
+    assert json.loads(begun.read_text()) == {"commit": "aaa1111",
+                                             "commits": ["aaa1111", "bbb2222+dirty"]}
