@@ -58,7 +58,7 @@ def _require_open3d():
 class BaselineConfig:
     """Parameters of the classical baselines, in metres.
 
-    The defaults are what :func:`minireg.experiments.tune_baselines` (:data:`TUNING_STAGES`) chose on 60 validation
+    The defaults are what :func:`minireg.baseline_tuning.tune_baselines` (:data:`TUNING_STAGES`) chose on 60 validation
     pairs of minireg-synth (a separate render; ``tests/benchmarks/tune_baselines.py``, scores in
     ``docs/metrics.md``): 4 mm voxels, normals 1.5 cm, FPFH 5 cm, inlier gate 1 cm, refinement
     gate 10 cm, ICP gate 20 cm (the known setting -- no voxels, normals 1.5 cm, FPFH 4 cm,
@@ -280,7 +280,7 @@ def classical_methods(config=None, missing_ok=False):
     return {name: ClassicalMethod(name, *spec[name], config) for name in METHOD_NAMES}
 
 
-# The search behind BaselineConfig's defaults (minireg.experiments.tune_baselines runs it): stages
+# The search behind BaselineConfig's defaults (minireg.baseline_tuning.tune_baselines runs it): stages
 # run in order, each from the previous best.
 TUNING_STAGES = (
     ({"voxel_size": (0.0, 0.004), "normal_radius": (0.01, 0.015, 0.02),

@@ -1,6 +1,8 @@
 """Fixtures shared by the test modules."""
 
+import importlib.util
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -15,6 +17,21 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load(path)``: the script at ``path`` (relative to the repository root, e.g.
+    ``"data_scripts/download_bop.py"``) imported as a module, so a test calls its functions."""
+    root = Path(__file__).resolve().parents[1]
+
+    def load(path):
+        spec = importlib.util.spec_from_file_location(Path(path).stem, root / path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ import torch
 import trimesh
 
 from minireg import baselines
+from minireg.baseline_tuning import tune_baselines
 from minireg.baselines import BaselineConfig, ClassicalMethod, classical_methods
-from minireg.experiments import tune_baselines
 from minireg.lie import se3_exp, se3_inverse, transform_points
 from minireg.metrics import rotation_error_deg, translation_error_cm
 

@@ -1,7 +1,6 @@
 """Downloads against a real http.server on 127.0.0.1 (started here, in a thread); no internet."""
 
 import hashlib
-import importlib.util
 import io
 import json
 import re
@@ -9,7 +8,6 @@ import socket
 import threading
 import zipfile
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import pytest
 
@@ -192,9 +190,9 @@ def test_half_archive_is_never_unpacked(server, tmp_path):
     assert (tmp_path / "tudl/models/info.txt").read_text() == "tudl models"
 
 
-def test_cli_reports_offline(tmp_path, capsys):
+def test_cli_reports_offline(tmp_path, capsys, download_cli):
     with pytest.raises(SystemExit, match="error: could not reach"):
-        _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--retries", "0",
+        download_cli.main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--retries", "0",
                   "--base-url", f"http://127.0.0.1:{_closed_port()}"])
 
 
@@ -387,25 +385,23 @@ def test_download_bop_models_names_a_models_zip_without_info(server, tmp_path):
         dl.download_bop_models("lmo", tmp_path, base_url=server.url, progress=False)
 
 
-def _cli():
-    script = Path(__file__).resolve().parents[1] / "data_scripts/download_bop.py"
-    spec = importlib.util.spec_from_file_location("download_bop_cli", script)
-    cli = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cli)
-    return cli
+@pytest.fixture
+def download_cli(load_script):
+    """``data_scripts/download_bop.py``, the command a user runs."""
+    return load_script("data_scripts/download_bop.py")
 
 
-def test_cli_models_only(server, tmp_path, capsys):
+def test_cli_models_only(server, tmp_path, capsys, download_cli):
     _serve_models(server, "tudl")
-    _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--models-only",
+    download_cli.main(["--dataset", "tudl", "--root", str(tmp_path), "--quiet", "--models-only",
                  "--base-url", server.url])
     assert capsys.readouterr().out.strip() == str(tmp_path.resolve() / "tudl/models")
     assert [p for p, _ in server.log] == ["/tudl/tudl_models.zip"]
 
 
-def test_cli_models_only_excludes_parts(tmp_path, capsys):
+def test_cli_models_only_excludes_parts(tmp_path, capsys, download_cli):
     with pytest.raises(SystemExit):
-        _cli().main(["--dataset", "tudl", "--root", str(tmp_path), "--models-only",
+        download_cli.main(["--dataset", "tudl", "--root", str(tmp_path), "--models-only",
                      "--parts", "base"])
     assert "not allowed with argument" in capsys.readouterr().err
 

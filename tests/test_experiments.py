@@ -8,7 +8,7 @@ from dataclasses import asdict
 import pytest
 import torch
 
-from minireg import checkpoint, experiments
+from minireg import checkpoint, experiments, paper
 from minireg.diffusion import DiffusionConfig
 from minireg.inference_config import InferenceConfig
 from minireg.nets import build_surrogate
@@ -19,6 +19,8 @@ from minireg.train import TrainConfig, train_config
     ("minireg.baselines", "minireg.evaluate minireg.experiments"),
     ("minireg.inference", "minireg.experiments minireg.baselines"),
     ("minireg.experiments", "minireg.baselines open3d"),  # Open3D prints a banner in Jupyter
+    ("minireg.paper", "minireg.experiments minireg.inference minireg.evaluate"),  # numbers only
+    ("minireg.baseline_tuning", "open3d"),  # Open3D only when a search runs
 ])
 def test_layers_import_only_what_they_need(module, absent):
     code = f"import sys, {module}; print([m for m in {absent.split()} if m in sys.modules])"
@@ -162,7 +164,7 @@ def test_retrained_blocks_load_their_own_schedule_and_T(tmp_path, monkeypatch):
 
 
 def test_paper_table2_defaults_repeat_its_starred_row():
-    rows = experiments.PAPER_TABLE2
+    rows = paper.PAPER_TABLE2
     for row in ("Cosine schedule", "Deterministic infer.", "Train. steps T=200"):
         assert rows[row] == rows["DCP+DiffAug+Rev."] == {
             "TUD-L": (0.65, 0.85, 0.73, 0.94), "LINEMOD": (0.22, 0.51, 0.65, 0.82),
@@ -312,7 +314,7 @@ def test_a_bad_card_entry_is_named(entry, says):
 
 def test_table2_beside_paper_puts_every_paper_column_next_to_ours():
     ours = {"re_5deg": 0.5, "re_10deg": 0.75, "te_1cm": 0.8, "te_2cm": 0.9}
-    text = experiments.table2_beside_paper({"Random infer.": (ours, 80), "2 steps": (ours, 80)})
+    text = paper.table2_beside_paper({"Random infer.": (ours, 80), "2 steps": (ours, 80)})
     lines = text.splitlines()
     assert len(lines) == 4 and lines[0].count("paper") == 3
 
@@ -321,8 +323,8 @@ def test_table2_beside_paper_puts_every_paper_column_next_to_ours():
 
     random, two = cells(lines[2]), cells(lines[3])
     assert random[:6] == ["Random infer.", "80", "0.50", "0.75", "0.80", "0.90"]
-    paper = experiments.PAPER_TABLE2["Random infer."]
-    assert random[6:] == [" / ".join(f"{v:.2f}" for v in paper[d])
+    theirs = paper.PAPER_TABLE2["Random infer."]
+    assert random[6:] == [" / ".join(f"{v:.2f}" for v in theirs[d])
                           for d in ("TUD-L", "LINEMOD", "Occluded-LINEMOD")]
     assert two[6:] == ["-", "-", "-"]  # the paper's Table 2 has no such row
 
@@ -338,7 +340,7 @@ PAPER_TABLE1_IMPROVEMENT = {
 
 
 def test_paper_table1_rows_agree_with_its_improvement_rows_and_table2():
-    rows = experiments.PAPER_TABLE1
+    rows = paper.PAPER_TABLE1
     for plain, gains in PAPER_TABLE1_IMPROVEMENT.items():
         for dataset, gain in gains.items():
             diff = [d - p for d, p in zip(rows[f"Diff-{plain}"][dataset], rows[plain][dataset],
@@ -346,13 +348,13 @@ def test_paper_table1_rows_agree_with_its_improvement_rows_and_table2():
             assert diff == pytest.approx(gain, abs=1e-9), (plain, dataset)
     assert set(experiments.SHIPPED) <= set(rows) and {"ICP", "FGR"} <= set(rows)
     for row, blocks in rows.items():
-        assert set(blocks) <= set(experiments.TABLE1_DATASETS), row
+        assert set(blocks) <= set(paper.TABLE1_DATASETS), row
         assert all(len(v) == 4 and all(0 <= x <= 1 for x in v) for v in blocks.values()), row
     assert set(rows["RIENet"]) == {"TUD-L"}  # the paper reports it on TUD-L only
     assert rows["ICP"]["TUD-L"] == (0.02, 0.02, 0.01, 0.14)  # REFERENCE.md's classical row
     # Table 2's plain and default rows are Table 1's DCP and Diff-DCP
-    assert experiments.PAPER_TABLE2["DCP"] == rows["DCP"]
-    assert experiments.PAPER_TABLE2["DCP+DiffAug+Rev."] == rows["Diff-DCP"]
+    assert paper.PAPER_TABLE2["DCP"] == rows["DCP"]
+    assert paper.PAPER_TABLE2["DCP+DiffAug+Rev."] == rows["Diff-DCP"]
 
 
 class _Block:
@@ -369,7 +371,7 @@ class _Block:
 def test_table1_beside_paper_interleaves_ours_and_the_papers_and_dashes_what_is_missing():
     ours = {"n": 40, "re_5deg": 0.5, "re_10deg": 0.75, "te_1cm": 0.8, "te_2cm": 0.9, "add_01d": 0.1}
     block = _Block({"Diff-DCP": ours, "RANSAC + ICP": ours})
-    text = experiments.table1_beside_paper(block, "Occluded-LINEMOD",
+    text = paper.table1_beside_paper(block, "Occluded-LINEMOD",
                                            rows=["DCP", "Diff-DCP", "RANSAC + ICP"])
     assert block.te_fields == {"te_cam2_cm2"}  # the paper code's TE: squared, camera frame
 
@@ -379,18 +381,18 @@ def test_table1_beside_paper_interleaves_ours_and_the_papers_and_dashes_what_is_
     head, _, dcp, diff, ransac = (cells(line) for line in text.splitlines())
     assert head == ["Method", "pairs", "5°", "paper", "10°", "paper", "1cm² (cam)", "paper",
                     "2cm² (cam)", "paper"]
-    paper = [f"{v:.2f}" for v in experiments.PAPER_TABLE1["Diff-DCP"]["Occluded-LINEMOD"]]
-    assert diff == ["Diff-DCP", "40", "0.50", paper[0], "0.75", paper[1], "0.80", paper[2],
-                    "0.90", paper[3]]
+    theirs = [f"{v:.2f}" for v in paper.PAPER_TABLE1["Diff-DCP"]["Occluded-LINEMOD"]]
+    assert diff == ["Diff-DCP", "40", "0.50", theirs[0], "0.75", theirs[1], "0.80", theirs[2],
+                    "0.90", theirs[3]]
     assert dcp[:3] == ["DCP", "—", "—"] and dcp[3::2] == ["0.03", "0.12", "0.11", "0.27"]
     assert dcp[4::2] == ["—"] * 3  # no checkpoint: ours dashed, the paper's row kept
     assert ransac[3::2] == ["—"] * 4  # not a row of the paper
     # every row of the result by default; plain cm with the Euclidean TE; a block that did not run
-    plain = experiments.table1_beside_paper(block, "TUD-L", te_field="te_cm").splitlines()
+    plain = paper.table1_beside_paper(block, "TUD-L", te_field="te_cm").splitlines()
     assert [cells(line)[0] for line in plain[2:]] == ["Diff-DCP", "RANSAC + ICP"]
     assert cells(plain[0])[6] == "1cm" and block.te_fields == {"te_cam2_cm2", "te_cm"}
-    none = experiments.table1_beside_paper(None, "LINEMOD", rows=["RIENet", "ICP"]).splitlines()
+    none = paper.table1_beside_paper(None, "LINEMOD", rows=["RIENet", "ICP"]).splitlines()
     assert cells(none[2])[1:] == ["—"] * 9  # RIENet: the paper reports TUD-L only
     assert cells(none[3])[3::2] == ["0.00", "0.01", "0.04", "0.27"]
     with pytest.raises(ValueError, match="dataset must be one of"):
-        experiments.table1_beside_paper(block, "LM-O")
+        paper.table1_beside_paper(block, "LM-O")

@@ -22,11 +22,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
-CODE_SPAN = re.compile(r"```.*?```|`[^`]*`", re.S)
+CODE_SPAN = re.compile(r"```.*?```|`[^`]*`", re.DOTALL)
 HEADING_NUMBER = re.compile(r"(?m)^(#+\s*)\d+(?:\.\d+)*")
 QUOTED = re.compile(r"(?<![\w.^])[+\-−]?\d+\.\d+(?!\w|\.\d)(?:\s?%)?|(?<![\w.^])\d+\s?%")
 LABEL = re.compile(r"(exercises?|ex|§|sections?|eqs?|equations?|table|fig|figure|alg|algorithm|"
-                   r"cells?|notebook|python|torch|version)\.?\s*$", re.I)
+                   r"cells?|notebook|python|torch|version)\.?\s*$", re.IGNORECASE)
 PATH = re.compile(r"(?:[\w.-]+/)+[\w.-]+\.(?:md|json|py|txt|csv)")
 NUMBER = re.compile(r"\d+(?:\.\d+)?")
 

@@ -335,19 +335,8 @@ def test_meshcat_trajectory_html_rejects_bad_input_before_starting_a_server():
     assert _meshcat_children() == []
 
 
-def _screenshot_script():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts/screenshot_scenes.py"
-    spec = importlib.util.spec_from_file_location("screenshot_scenes", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_fill_fraction_measures_the_box_of_what_is_drawn():
-    fill_fraction = _screenshot_script().fill_fraction
+def test_fill_fraction_measures_the_box_of_what_is_drawn(load_script):
+    fill_fraction = load_script("scripts/screenshot_scenes.py").fill_fraction
     img = np.full((360, 800, 3), 255, dtype=np.uint8)                 # a white page
     assert fill_fraction(img) == (0.0, 0.0)
     img[90:270, 200:601] = (153, 153, 153)                             # a grey block

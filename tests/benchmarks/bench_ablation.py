@@ -6,7 +6,7 @@ sensor, another seed), where inference settings such as RPMNet's inner iteration
 Evaluates the shipped checkpoints: plain vs +DiffAug vs +DiffAug+Rev. (top block), random vs
 deterministic inference, error and time against the number of reverse steps, the schedule swapped
 at test time; prints the tables and saves the per-instance results as JSON, with the paper's
-Table 2 (``minireg.experiments.PAPER_TABLE2``) beside them. Blocks not run this time keep their
+Table 2 (``minireg.paper.PAPER_TABLE2``) beside them. Blocks not run this time keep their
 saved result.
 
 The retrained blocks (``trained-schedule``, ``T``; Diff-DCP only, as in the paper) evaluate
@@ -31,7 +31,8 @@ import torch
 
 from minireg.data.synthetic import MINIREG_SYNTH, MINIREG_SYNTH_VAL, load_minireg_synth
 from minireg.evaluate import evaluate
-from minireg.experiments import PAPER_TABLE2, RETRAINED, ablation_methods, update_cards
+from minireg.experiments import RETRAINED, ablation_methods, update_cards
+from minireg.paper import PAPER_TABLE2
 from minireg.tables import table
 
 

@@ -22,8 +22,8 @@ import numpy as np
 import torch
 import trimesh
 
+from minireg.baseline_tuning import tune_baselines
 from minireg.baselines import TUNING_STAGES
-from minireg.experiments import tune_baselines
 from minireg.frames import cam_T_m2c_to_H0
 from minireg.lie_sampling import random_so3
 
