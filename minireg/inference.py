@@ -78,20 +78,34 @@ class Registrar(RegistrationMethod):
         (:meth:`~minireg.inference_config.InferenceConfig.from_card`), fields overridden by name
         (``starts=4``). Its card is kept as ``card``.
 
-        ``preset``: the name of a pipeline the card's ``"presets"`` holds (fields of the config
-        chosen on val, e.g. ``"best"``: several starts and ICP); ``overrides`` still win.
-        ``ValueError`` names the presets there are for any other name."""
+        ``preset``: the name of a pipeline the card's ``"presets"`` holds (:meth:`with_preset`);
+        ``overrides`` still win."""
         net, diffusion, card = load_checkpoint(name_or_path, device=device)
-        config = InferenceConfig.from_card(card, diffusion)
-        if preset is not None:
-            presets = card.get("presets", {})
-            if preset not in presets:
-                raise ValueError(f"checkpoint {name_or_path!r} has no preset {preset!r}; its card "
-                                 f"names {sorted(presets) or 'none'}")
-            chosen = {k: v for k, v in presets[preset].items() if k != "note"}  # note: why
-            overrides = {**chosen, **overrides}
-        return cls(net, diffusion, config.replace(**overrides), surrogate_kwargs=surrogate_kwargs,
-                   card=card)
+        method = cls(net, diffusion, InferenceConfig.from_card(card, diffusion),
+                     surrogate_kwargs=surrogate_kwargs, card=card, **({} if preset else overrides))
+        return method if preset is None else method.with_preset(preset, **overrides)
+
+    def replace(self, **overrides):
+        """A registrar of the same network, card and settings, fields of ``config`` changed."""
+        return type(self)(self.net, self.diffusion, self.config, card=self.card,
+                          surrogate_kwargs=self.surrogate_kwargs, **overrides)
+
+    def with_preset(self, name, **overrides):
+        """The pipeline ``name`` of this registrar's card (its ``"presets"``: fields of the config
+        chosen on val, e.g. ``"best"``: several starts and ICP), on the same network.
+
+        It starts from the card's settings (not this registrar's overrides), then the preset's
+        fields, then ``overrides``. ``ValueError`` names the presets there are for any other
+        name."""
+        presets = (self.card or {}).get("presets", {})
+        if name not in presets:
+            owner = (self.card or {}).get("name", "this registrar's card")
+            raise ValueError(f"checkpoint {owner!r} has no preset {name!r}; its card names "
+                             f"{sorted(presets) or 'none'}")
+        chosen = {k: v for k, v in presets[name].items() if k != "note"}  # note: why
+        config = InferenceConfig.from_card(self.card, self.diffusion)
+        return type(self)(self.net, self.diffusion, config, card=self.card,
+                          surrogate_kwargs=self.surrogate_kwargs, **{**chosen, **overrides})
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""
@@ -133,24 +147,59 @@ class Registrar(RegistrationMethod):
         check_cloud_pair(source, model, "Registrar")  # one model per source, before any start
         source, model = source[:, :self.config.n_source], model[:, :self.config.n_model]
         _check_size(source, model)
-        out = self._register(source, model, return_trajectory)
-        if self.config.refine_iters:  # ICP from the kept pose only (not in the paper)
-            H = icp(source, model, out[0] if return_trajectory else out,
-                    self.config.refine_iters, self.config.refine_max_dist)
-            out = (H, out[1]) if return_trajectory else H
+        if self.config.accept_fit is not None and self.config.starts > 1:
+            out = self._cascade(source, model, return_trajectory)
+        else:
+            out = self._refined(source, model, return_trajectory, self.config.starts)
         if return_trajectory:
             return (out[0][0], out[1][:, 0]) if single else out
         return out[0] if single else out
 
-    def _register(self, source, model, return_trajectory):
-        """Alg. 2 for ``(B, N, 3)`` / ``(B, M, 3)``, from each start: ``H (B, 4, 4)`` [, trajectory]."""
+    def _refined(self, source, model, return_trajectory, starts):
+        """:meth:`_register` from ``starts`` starts, then ICP from the kept pose only (if
+        ``refine_iters``; not in the paper): ``H (B, 4, 4)`` [, trajectory]."""
+        out = self._register(source, model, return_trajectory, starts)
+        if not self.config.refine_iters:
+            return out
+        H = icp(source, model, out[0] if return_trajectory else out, self.config.refine_iters,
+                self.config.refine_max_dist)
+        return (H, out[1]) if return_trajectory else H
+
+    def _fit(self, H, source, model):
+        """``(B,)`` fit error (metres) of the scan moved by ``H`` (:func:`~minireg.starts.fit_error`)."""
+        return fit_error(transform_points(H, source), model, self.config.fit_truncation)
+
+    def _cascade(self, source, model, return_trajectory):
+        """``accept_fit``: the identity start for every pair, all starts only for the pairs whose
+        fit it leaves above ``accept_fit``; each of those keeps the better fit of its two poses."""
+        first = self._refined(source, model, return_trajectory, 1)
+        H = first[0] if return_trajectory else first
+        fit = self._fit(H, source, model)
+        redo = (fit > self.config.accept_fit).nonzero().squeeze(1)  # (R,) pairs that fit poorly
+        if redo.numel() == 0:
+            return first
+        again = self._refined(source[redo], model[redo], return_trajectory, self.config.starts)
+        H_again = again[0] if return_trajectory else again
+        take = self._fit(H_again, source[redo], model[redo]) < fit[redo]  # (R,) the new one fits better
+        better = redo[take]
+        H = H.clone()
+        H[better] = H_again[take]
+        if not return_trajectory:
+            return H
+        trajectory = first[1].clone()
+        trajectory[:, better] = again[1][:, take]
+        return H, trajectory
+
+    def _register(self, source, model, return_trajectory, starts):
+        """Alg. 2 for ``(B, N, 3)`` / ``(B, M, 3)`` from ``starts`` starts (the identity first;
+        the best-fitting pose kept): ``H (B, 4, 4)`` [, trajectory]."""
         options = ReverseOptions(self.config.deterministic, self.generator, self.diffusion)
         features = self.encoded_model(model)
-        if self.config.starts == 1:
+        if starts == 1:
             return register(self.net, source, model, self.schedule,
                             return_trajectory=return_trajectory, options=options,
                             surrogate_kwargs=self.surrogate_kwargs, model_features=features)
-        B, K = source.shape[0], self.config.starts
+        B, K = source.shape[0], starts
         turn = torch.eye(4, dtype=source.dtype, device=source.device).repeat(K, 1, 1)
         turn[:, :3, :3] = self.start_rotations.to(source)
         pair = torch.arange(B, device=source.device).repeat_interleave(K)  # (B K,) pair of each try
@@ -165,8 +214,7 @@ class Registrar(RegistrationMethod):
                        model_features=None if features is None else features.select(pair))
         H = out[0] if return_trajectory else out
         poses = H @ turns  # H_k R_k: poses of the unturned scan
-        error = fit_error(transform_points(poses, source[pair]), model[pair],
-                          self.config.fit_truncation)
+        error = self._fit(poses, source[pair], model[pair])
         best = pair.view(B, K)[:, 0] * K + error.view(B, K).argmin(dim=1)  # (B,) index of the kept try
         if not return_trajectory:
             return poses[best]

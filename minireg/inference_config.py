@@ -43,6 +43,11 @@ class InferenceConfig:
         refine_iters: point-to-plane ICP steps from the kept pose (:func:`minireg.icp.icp`; an
             integer >= 0; 0: none, the paper's pipeline).
         refine_max_dist: that ICP's match gate in metres (> 0).
+        accept_fit: with ``starts`` > 1, first register from the identity start alone (then ICP,
+            if ``refine_iters``) and keep that pose for every pair whose fit error is at most
+            this many metres; only the others run all ``starts``, and each keeps the better fit
+            of its two poses. ``None`` (default): every pair runs every start. Not in the paper;
+            chosen on val (``tests/benchmarks/bench_cascade.py``).
     """
 
     steps: int = 5
@@ -56,6 +61,7 @@ class InferenceConfig:
     model_cache_size: int = 8
     refine_iters: int = 0
     refine_max_dist: float = 0.1
+    accept_fit: float | None = None
 
     def __post_init__(self):
         check_count(self.steps, "steps")
@@ -69,8 +75,10 @@ class InferenceConfig:
             if getattr(self, name) is not None:
                 check_count(getattr(self, name), name)
         check_starts(self.starts)
-        for name in ("fit_truncation", "refine_max_dist"):
+        for name in ("fit_truncation", "refine_max_dist", "accept_fit"):
             cap = getattr(self, name)
+            if name == "accept_fit" and cap is None:
+                continue
             if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
                 raise ValueError(f"'{name}' must be a number of metres > 0, got {cap!r}")
         check_integer(self.model_cache_size, "model_cache_size", 0)

@@ -134,6 +134,37 @@ def test_registrar_from_checkpoint_runs_its_cards_settings(tmp_path):
     torch.testing.assert_close(reg(source, model), direct(source, model), rtol=0, atol=0)
 
 
+def test_accept_fit_runs_every_start_only_for_the_pairs_the_first_leaves_poorly_fit():
+    from minireg.starts import fit_error
+
+    net = tiny_net()
+    source, model = pair(B=4)
+    settings = {"steps": 2, "starts": 4, "refine_iters": 3}
+    one = Registrar(net, DiffusionConfig(), **{**settings, "starts": 1})(source, model)
+    every = Registrar(net, DiffusionConfig(), **settings)(source, model)
+    fit_one = fit_error(transform_points(one, source), model)
+    fit_every = fit_error(transform_points(every, source), model)
+    assert fit_one.min() < fit_one.max()  # the pairs differ, so a threshold splits them
+
+    def cascade(accept_fit, trajectory=False):
+        return Registrar(net, DiffusionConfig(), **settings, accept_fit=accept_fit)(
+            source, model, return_trajectory=trajectory)
+
+    torch.testing.assert_close(cascade(1.0), one, rtol=0, atol=0)  # every pair fits: one start
+    better = torch.where((fit_every < fit_one)[:, None, None], every, one)
+    torch.testing.assert_close(cascade(1e-9), better, rtol=0, atol=0)  # none fits: the better of two
+    split = float(fit_one.median())  # the pairs above it redo, the rest keep their first pose
+    redo = (fit_one > split) & (fit_every < fit_one)
+    assert redo.any() and ((fit_every < fit_one) & ~redo).any()  # one redone, one better kept out
+    torch.testing.assert_close(cascade(split), torch.where(redo[:, None, None], every, one),
+                               rtol=0, atol=0)
+    H, trajectory = cascade(split, trajectory=True)
+    assert trajectory.shape == (3, 4, 4, 4)  # steps + 1, B: each pair's path, from its kept start
+    torch.testing.assert_close(H, cascade(split), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="'accept_fit' must be a number of metres > 0, got 0"):
+        InferenceConfig(accept_fit=0)
+
+
 def test_registrar_refines_the_kept_pose_with_icp_and_runs_a_cards_preset(tmp_path):
     from minireg.icp import icp
 
