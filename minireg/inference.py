@@ -159,8 +159,8 @@ class Registrar(RegistrationMethod):
         """:meth:`_register` from ``starts`` starts, then ICP from the kept pose only (if
         ``refine_iters``; not in the paper): ``H (B, 4, 4)`` [, trajectory]."""
         out = self._register(source, model, return_trajectory, starts)
-        if not self.config.refine_iters:
-            return out
+        if not self.config.refine_iters or (starts > 1 and self.config.refine_starts):
+            return out  # no ICP, or _register refined every start already
         H = icp(source, model, out[0] if return_trajectory else out, self.config.refine_iters,
                 self.config.refine_max_dist)
         return (H, out[1]) if return_trajectory else H
@@ -214,6 +214,9 @@ class Registrar(RegistrationMethod):
                        model_features=None if features is None else features.select(pair))
         H = out[0] if return_trajectory else out
         poses = H @ turns  # H_k R_k: poses of the unturned scan
+        if self.config.refine_iters and self.config.refine_starts:  # choose after ICP
+            poses = icp(source[pair], model[pair], poses, self.config.refine_iters,
+                        self.config.refine_max_dist)
         error = self._fit(poses, source[pair], model[pair])
         best = pair.view(B, K)[:, 0] * K + error.view(B, K).argmin(dim=1)  # (B,) index of the kept try
         if not return_trajectory:

@@ -43,6 +43,8 @@ class InferenceConfig:
         refine_iters: point-to-plane ICP steps from the kept pose (:func:`minireg.icp.icp`; an
             integer >= 0; 0: none, the paper's pipeline).
         refine_max_dist: that ICP's match gate in metres (> 0).
+        refine_starts: with ``starts`` > 1 and ``refine_iters``, refine every start's pose and
+            keep the best fit after ICP (False: keep the best fit before it, refine that one).
         accept_fit: with ``starts`` > 1, first register from the identity start alone (then ICP,
             if ``refine_iters``) and keep that pose for every pair whose fit error is at most
             this many metres; only the others run all ``starts``, and each keeps the better fit
@@ -61,6 +63,7 @@ class InferenceConfig:
     model_cache_size: int = 8
     refine_iters: int = 0
     refine_max_dist: float = 0.1
+    refine_starts: bool = False
     accept_fit: float | None = None
 
     def __post_init__(self):
@@ -68,8 +71,9 @@ class InferenceConfig:
         if self.schedule is not None and self.schedule not in SCHEDULE_KINDS:
             raise ValueError(f"'schedule' must be None or one of {SCHEDULE_KINDS}, "
                              f"got {self.schedule!r}")
-        if not isinstance(self.deterministic, bool):
-            raise TypeError(f"'deterministic' must be True or False, got {self.deterministic!r}")
+        for name in ("deterministic", "refine_starts"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"'{name}' must be True or False, got {getattr(self, name)!r}")
         check_integer(self.seed, "seed")
         for name in ("n_source", "n_model"):
             if getattr(self, name) is not None:

@@ -134,6 +134,30 @@ def test_registrar_from_checkpoint_runs_its_cards_settings(tmp_path):
     torch.testing.assert_close(reg(source, model), direct(source, model), rtol=0, atol=0)
 
 
+def test_refine_starts_keeps_the_start_that_fits_best_after_icp():
+    from minireg.icp import icp
+    from minireg.starts import fit_error, start_rotations
+
+    net = tiny_net()
+    source, model = pair(B=3)
+    one = Registrar(net, DiffusionConfig(), steps=2)
+    candidates = []  # each start by hand: turn the scan, register, map back, refine
+    for R in start_rotations(4):
+        turn = torch.eye(4).repeat(3, 1, 1)
+        turn[:, :3, :3] = R
+        H = one(transform_points(turn, source), model) @ turn
+        candidates.append(icp(source, model, H, 3, 0.1))
+    candidates = torch.stack(candidates, dim=1)  # (B, K, 4, 4)
+    fits = torch.stack([fit_error(transform_points(candidates[:, k], source), model)
+                        for k in range(4)], dim=1)
+    expected = candidates[torch.arange(3), fits.argmin(dim=1)]
+    refined = Registrar(net, DiffusionConfig(), steps=2, starts=4, refine_iters=3,
+                        refine_starts=True)
+    torch.testing.assert_close(refined(source, model), expected, rtol=0, atol=1e-5)
+    with pytest.raises(TypeError, match="'refine_starts' must be True or False, got 1"):
+        InferenceConfig(refine_starts=1)
+
+
 def test_accept_fit_runs_every_start_only_for_the_pairs_the_first_leaves_poorly_fit():
     from minireg.starts import fit_error
 
