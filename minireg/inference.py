@@ -12,7 +12,7 @@ from .checkpoint import load_checkpoint
 from .cloud_cache import CloudCache
 from .diffusion import DiffusionConfig, ReverseOptions, register
 from .geometry import check_cloud_pair
-from .icp import icp
+from .icp import icp, model_normals
 from .inference_config import InferenceConfig
 from .lie import transform_points
 from .methods import RegistrationMethod
@@ -68,6 +68,7 @@ class Registrar(RegistrationMethod):
         trained = self.diffusion if kind is None else replace(self.diffusion, schedule=kind)
         self.schedule = trained.inference_schedule(self.config.steps)
         self._model_caches = CloudCache(self.config.model_cache_size)
+        self._normals = CloudCache(self.config.model_cache_size)  # ICP's, per model cloud
         self._weights_seen, self._generation = None, 0  # see _weights_generation
 
     @classmethod
@@ -162,8 +163,13 @@ class Registrar(RegistrationMethod):
         if not self.config.refine_iters or (starts > 1 and self.config.refine_starts):
             return out  # no ICP, or _register refined every start already
         H = icp(source, model, out[0] if return_trajectory else out, self.config.refine_iters,
-                self.config.refine_max_dist)
+                self.config.refine_max_dist, normals=self._model_normals(model))
         return (H, out[1]) if return_trajectory else H
+
+    def _model_normals(self, model):
+        """ICP's ``(B, M, 3)`` model normals (:func:`~minireg.icp.model_normals`), computed once
+        per model cloud and kept as the encodings are (``model_cache_size``)."""
+        return self._normals.get(model, lambda m: model_normals(m.double()))  # as icp() does
 
     def _fit(self, H, source, model):
         """``(B,)`` fit error (metres) of the scan moved by ``H`` (:func:`~minireg.starts.fit_error`)."""
@@ -216,7 +222,7 @@ class Registrar(RegistrationMethod):
         poses = H @ turns  # H_k R_k: poses of the unturned scan
         if self.config.refine_iters and self.config.refine_starts:  # choose after ICP
             poses = icp(source[pair], model[pair], poses, self.config.refine_iters,
-                        self.config.refine_max_dist)
+                        self.config.refine_max_dist, normals=self._model_normals(model)[pair])
         error = self._fit(poses, source[pair], model[pair])
         best = pair.view(B, K)[:, 0] * K + error.view(B, K).argmin(dim=1)  # (B,) index of the kept try
         if not return_trajectory:

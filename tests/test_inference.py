@@ -134,6 +134,21 @@ def test_registrar_from_checkpoint_runs_its_cards_settings(tmp_path):
     torch.testing.assert_close(reg(source, model), direct(source, model), rtol=0, atol=0)
 
 
+def test_icp_model_normals_are_computed_once_per_model_cloud(monkeypatch):
+    from minireg import inference
+
+    calls = []
+    real = inference.model_normals
+    monkeypatch.setattr(inference, "model_normals", lambda m: calls.append(1) or real(m))
+    source, model = pair()
+    registrar = Registrar(tiny_net(), DiffusionConfig(), steps=1, refine_iters=2)
+    first = registrar(source, model)
+    torch.testing.assert_close(registrar(source, model), first, rtol=0, atol=0)
+    assert len(calls) == 1  # the second call found the first one's normals
+    registrar(source, model + 0.01)  # another cloud: its own normals
+    assert len(calls) == 2
+
+
 def test_refine_starts_keeps_the_start_that_fits_best_after_icp():
     from minireg.icp import icp
     from minireg.starts import fit_error, start_rotations
