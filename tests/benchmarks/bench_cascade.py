@@ -59,10 +59,13 @@ def fits(result, label, samples, config):
     return np.array(out)
 
 
-def fractions(re_deg, te_cm):
-    """The four Table 1 columns of per-pair errors (degrees, cm)."""
-    return dict(zip(COLUMNS, (float(np.mean(re_deg < 5)), float(np.mean(re_deg < 10)),
+def fractions(re_deg, te_cm, obj_ids):
+    """The four Table 1 columns of per-pair errors (degrees, cm), and each object's 5-degree
+    fraction (``obj_ids``: ``(n,)``)."""
+    cols = dict(zip(COLUMNS, (float(np.mean(re_deg < 5)), float(np.mean(re_deg < 10)),
                               float(np.mean(te_cm < 1)), float(np.mean(te_cm < 2))), strict=True))
+    per = {str(o): float(np.mean(re_deg[obj_ids == o] < 5)) for o in np.unique(obj_ids)}
+    return {**cols, "re_5deg_by_object": per}
 
 
 def errors(result, label):
@@ -95,22 +98,26 @@ def main():
     fit_one, fit_every = (fits(result, k, samples, one.config) for k in ("one", "every"))
     (re1, te1), (reK, teK) = errors(result, "one"), errors(result, "every")
     ms1, msK = (result.summary(k)["time_ms"] for k in ("one", "every"))
-    rows = {"one start": {**fractions(re1, te1), "time_ms": ms1, "redone": 0.0},
-            f"{args.starts} starts": {**fractions(reK, teK), "time_ms": msK, "redone": 1.0}}
+    obj_ids = np.array([int(s["obj_id"]) for s in samples])
+    rows = {"one start": {**fractions(re1, te1, obj_ids), "time_ms": ms1, "redone": 0.0},
+            f"{args.starts} starts": {**fractions(reK, teK, obj_ids), "time_ms": msK,
+                                      "redone": 1.0}}
     for t_mm in THRESHOLDS_MM:
         redo = fit_one > t_mm / 1000
         take = redo & (fit_every < fit_one)
         rows[f"accept_fit {t_mm:g} mm"] = {
-            **fractions(np.where(take, reK, re1), np.where(take, teK, te1)),
+            **fractions(np.where(take, reK, re1), np.where(take, teK, te1), obj_ids),
             "time_ms": ms1 + redo.mean() * msK, "redone": float(redo.mean()), "accept_fit": t_mm / 1000}
     best = max(r["re_5deg"] for r in rows.values())  # one start may beat them all
     ok = [label for label, r in rows.items() if r["re_5deg"] >= best - args.tolerance]
     kept = min(ok, key=lambda label: (rows[label]["time_ms"], -rows[label].get("accept_fit", 0)))
     chosen = rows[kept] if "accept_fit" in rows[kept] else None
-    print(f"{'pipeline':22s} | 5deg 10deg 1cm 2cm | redone | ms (simulated for accept_fit)")
+    print(f"{'pipeline':22s} | 5deg 10deg 1cm 2cm | redone | ms (simulated for accept_fit) | "
+          "5deg per object")
     for label, r in rows.items():
         cols = " ".join(f"{r[c]:.3f}" for c in COLUMNS)
-        print(f"{label:22s} | {cols} | {r['redone']:.2f} | {r['time_ms']:.0f}")
+        per = " ".join(f"{o}:{v:.2f}" for o, v in r["re_5deg_by_object"].items())
+        print(f"{label:22s} | {cols} | {r['redone']:.2f} | {r['time_ms']:.0f} | {per}")
     correct = re1 < 5
     out = {"data": f"{args.dataset} render, val split", "pairs": len(samples), "row": args.row,
            "starts": args.starts, "refine_iters": args.refine_iters,
