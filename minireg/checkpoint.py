@@ -287,6 +287,12 @@ def net_name(config_dict):
 
 # ---- cards and export ---------------------------------------------------------------------------
 
+def epochs_completed(log):
+    """The complete epochs of a training log (an epoch cut by ``--max-minutes`` or split by a
+    resume is not complete)."""
+    return sum(e.get("complete", True) for e in log["epochs"])
+
+
 def checkpoint_card(name, net, log, data, points, machine, command):
     """The JSON card of a trained checkpoint (test metrics are added by
     :func:`~minireg.experiments.update_cards`).
@@ -307,7 +313,7 @@ def checkpoint_card(name, net, log, data, points, machine, command):
         "parameters": sum(p.numel() for p in net.parameters()),
         "net_config": net.config(), "train_config": config, "data": data,
         "points": points,  # an epoch cut by --max-minutes (or split by a resume) is not complete
-        "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
+        "epochs_completed": epochs_completed(log),
         "pairs_seen": sum(e["pairs"] for e in log["epochs"]),
         "final_loss": log["epochs"][-1]["loss"] if log["epochs"] else None,  # None: cut in epoch 1
         "wall_minutes": round(log["wall_s"] / 60, 2),

@@ -92,6 +92,16 @@ def preset_methods(methods, preset):
     return found, missing
 
 
+def _after_each_row(methods, extra, name_of):
+    """``methods`` with ``extra[name_of(row)]``, where there is one, right after each ``row``."""
+    out = {}
+    for row, method in methods.items():
+        out[row] = method
+        if name_of(row) in extra:
+            out[name_of(row)] = extra[name_of(row)]
+    return out
+
+
 def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=None,
                    refine=False, steps=None, inference_schedule=None, preset=None):
     """The rows of Table 1 that can run here: the shipped checkpoints, then the classical rows.
@@ -118,20 +128,15 @@ def table1_methods(names=None, folder="", baselines=True, starts=1, checkpoints=
     if preset is not None:
         shipped = {row: m for row, m in methods.items() if row not in (checkpoints or {})}
         extra, without = preset_methods(shipped, preset)
-        learned, methods = methods, {}
-        for row, method in learned.items():  # each preset row right after its row
-            methods[row] = method
-            if f"{row} ({preset})" in extra:
-                methods[f"{row} ({preset})"] = extra[f"{row} ({preset})"]
+        methods = _after_each_row(methods, extra, lambda row: f"{row} ({preset})")
         if without:
             notes.append(f"note: no preset {preset!r} in the cards of {', '.join(without)}")
     if refine or baselines:
         from . import baselines as classical_rows  # imports Open3D, which prints in Jupyter
     if refine and classical_rows.open3d_available():
-        learned, methods = methods, {}
-        for row, method in learned.items():  # each "+ ICP" row right after its learned row
-            methods[row] = method
-            methods[f"{row} + ICP"] = classical_rows.refined(method, f"{row} + ICP")
+        extra = {f"{row} + ICP": classical_rows.refined(m, f"{row} + ICP")
+                 for row, m in methods.items()}
+        methods = _after_each_row(methods, extra, lambda row: f"{row} + ICP")
     elif refine:
         notes.append("note: the '+ ICP' rows (refine) skipped: Open3D is not available")
     if baselines:

@@ -4,7 +4,7 @@ A :class:`Registrar` is a :class:`~minireg.methods.RegistrationMethod` (``method
 T_model_from_source``, single pairs or stacks), the interface the classical baselines share.
 """
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import torch
 
@@ -104,9 +104,8 @@ class Registrar(RegistrationMethod):
             raise ValueError(f"checkpoint {owner!r} has no preset {name!r}; its card names "
                              f"{sorted(presets) or 'none'}")
         chosen = {k: v for k, v in presets[name].items() if k != "note"}  # note: why
-        config = InferenceConfig.from_card(self.card, self.diffusion)
-        return type(self)(self.net, self.diffusion, config, card=self.card,
-                          surrogate_kwargs=self.surrogate_kwargs, **{**chosen, **overrides})
+        card = asdict(InferenceConfig.from_card(self.card, self.diffusion))
+        return self.replace(**{**card, **chosen, **overrides})
 
     def encoded_model(self, model):
         """``net.encode_model(model)`` for ``model (B, M, 3)``, from the cache when it holds it."""

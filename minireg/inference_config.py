@@ -79,10 +79,10 @@ class InferenceConfig:
             if getattr(self, name) is not None:
                 check_count(getattr(self, name), name)
         check_starts(self.starts)
-        for name in ("fit_truncation", "refine_max_dist", "accept_fit"):
+        distances = ("fit_truncation", "refine_max_dist") + \
+            (("accept_fit",) if self.accept_fit is not None else ())  # None: no early stop
+        for name in distances:
             cap = getattr(self, name)
-            if name == "accept_fit" and cap is None:
-                continue
             if isinstance(cap, bool) or not isinstance(cap, numbers.Real) or not cap > 0:
                 raise ValueError(f"'{name}' must be a number of metres > 0, got {cap!r}")
         check_integer(self.model_cache_size, "model_cache_size", 0)

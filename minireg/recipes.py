@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .atomic import write_text_atomic
-from .checkpoint import export_run_state, load_checkpoint, read_checkpoint
+from .checkpoint import epochs_completed, export_run_state, load_checkpoint, read_checkpoint
 from .data.dataset import Augment, PairDataset
 from .data.datasets import RENDERS, get_dataset, repeat_objects
 from .diffusion import DiffusionConfig
@@ -281,7 +281,7 @@ def run_recipe(name, out_dir, progress=True, device=None, limit=None):
         stages.append({"stage": k, "note": stage.note, "changes": _plain(stage.changes),
                        "epochs": stage.epochs, "kept": kept, "begun_at_commit": began["commit"],
                        "trained_at_commits": began.get("commits", [began["commit"]]),
-                       "epochs_completed": sum(e.get("complete", True) for e in log["epochs"]),
+                       "epochs_completed": epochs_completed(log),
                        "train_config": log["config"],
                        "wall_minutes": round(log["wall_s"] / 60, 2)})
     card_extra = {"recipe": {"name": name, "commit": _commit(), "stages": stages,
