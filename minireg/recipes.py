@@ -162,9 +162,9 @@ RECIPES = {r.name: r for r in (
         Stage("the same at a lower learning rate", 5, {**_FIRST_STEP, **_ONE_SIZE, "lr": 3e-4},
               keep="val"),
     ), export={"inference": {"schedule": "linear"}}),
-    # Table 1's LM-O RPMNet rows: the plain row (training, not shipped yet) trains as the TUD-L
-    # one, longer, with the epoch kept on val; the Diff- row (shipped) takes TUD-L's Diff-RPMNet
-    # stages on LM's objects in clutter, each kept epoch chosen on val (docs/training-log.md).
+    # Table 1's LM-O RPMNet rows (both shipped): the plain row trains as the TUD-L one, longer,
+    # with the epoch kept on val; the Diff- row takes TUD-L's Diff-RPMNet stages on LM's objects
+    # in clutter, each kept epoch chosen on val (docs/training-log.md).
     Recipe("lmo/rpmnet", "lmo-synth", {**_RPMNET, "mode": "plain"},
            (Stage("from scratch", 10, keep="val"),)),
     Recipe("lmo/diff-rpmnet", "lmo-synth", {**_RPMNET, "mode": "diffusion"}, (

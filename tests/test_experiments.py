@@ -126,7 +126,7 @@ def test_each_dataset_runs_the_checkpoints_of_its_own_folder(dataset):
 
     folder = get_dataset(dataset).checkpoints
     methods, missing = experiments.shipped_methods(folder=folder)
-    expected = {"synth": 4, "tudl": 4, "lmo": 3}[dataset]  # LM-O: DCP, Diff-DCP, Diff-RPMNet
+    expected = {"synth": 4, "tudl": 4, "lmo": 4}[dataset]
     assert len(methods) == expected, (folder, sorted(methods), missing)
     for row, method in methods.items():
         card = json.loads((checkpoint.CHECKPOINT_DIR / folder / f"{experiments.SHIPPED[row]}.json")
