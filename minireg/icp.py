@@ -11,14 +11,15 @@ the near misses; ``tests/benchmarks/bench_refine.py`` on val). ICP pulls such a 
    residual ``n . (p - q)`` changes to first order by ``(p x n) . omega + n . v``: one linear
    least-squares problem in six unknowns per pair (Chen and Medioni's point-to-plane objective);
 4. apply it, ``H <- [Exp(omega), v] H``, and repeat until the step is below ``tol`` or
-   ``iters`` steps are done.
+   ``iters`` steps are done, each pair on its own (a pair that has converged costs nothing more).
 
 The same objective and gate as the "+ ICP" rows of :mod:`minireg.baselines`, which run Open3D one
 pair at a time; here the solve runs for a whole batch in torch, without Open3D, so
 :class:`~minireg.inference.Registrar` can refine its own output (``refine_iters``). The nearest
-neighbours come from one k-d tree per model cloud (scipy's ``cKDTree``: 0.36 ms per step for 512
-scan and 1024 model points here, where a dense float32 distance matrix took 1.3 ms and
-``torch.cdist`` in float64 2.4 ms). What differs from Open3D: the model normals come from the ``k`` nearest
+neighbours come from one k-d tree per distinct model cloud (scipy's ``cKDTree``: 0.36 ms per step
+for 512 scan and 1024 model points here, where a dense float32 distance matrix took 1.3 ms and
+``torch.cdist`` in float64 2.4 ms); the copies of one model that a registrar's starts bring share
+a tree and one query call. What differs from Open3D: the model normals come from the ``k`` nearest
 model points (Open3D: a 1.5 cm radius, at most 30 points) and nothing is voxel down-sampled. A
 pair with fewer than six matches keeps its pose.
 """
@@ -43,26 +44,50 @@ def model_normals(model, k=NORMAL_NEIGHBOURS, trees=None):
 
 
 class _Trees:
-    """One k-d tree (scipy's ``cKDTree``) per model cloud of a batch ``(B, M, 3)``: nearest
-    neighbours in ``O(log M)`` per query, where a dense ``(N, M)`` distance matrix costs ``N M``."""
+    """One k-d tree (scipy's ``cKDTree``) per distinct model cloud of a batch ``(B, M, 3)``:
+    nearest neighbours in ``O(log M)`` per query, where a dense ``(N, M)`` distance matrix costs
+    ``N M``. Equal clouds next to each other (the copies of one model that several starts or
+    turns of a pair bring) share one tree, and their queries go to it in one call."""
 
     def __init__(self, model):
         self.points = model.detach().cpu().double().numpy()
-        self.trees = [cKDTree(m) for m in self.points]
+        self.owner, self.trees = [], []  # owner[b]: the tree of cloud b
+        for b, cloud in enumerate(self.points):
+            if b and np.array_equal(cloud, self.points[b - 1]):
+                self.owner.append(self.owner[-1])
+            else:
+                self.trees.append(cKDTree(cloud))
+                self.owner.append(len(self.trees) - 1)
+        self.owner = np.array(self.owner)
+
+    def _query(self, points, owner, **kwargs):
+        """``(distance, index)`` arrays ``(B', N, ...)`` of ``points (B', N, 3)`` (numpy), row
+        ``r`` queried in tree ``owner[r]``, a tree's rows in one call."""
+        B, N = points.shape[:2]
+        dist, idx = None, None
+        for t in np.unique(owner):
+            tree, rows = self.trees[t], np.flatnonzero(owner == t)
+            d, i = tree.query(points[rows].reshape(len(rows) * N, 3), **kwargs)
+            if dist is None:
+                dist = np.empty((B, N) + d.shape[1:], dtype=d.dtype)
+                idx = np.empty((B, N) + i.shape[1:], dtype=np.int64)
+            dist[rows], idx[rows] = d.reshape((len(rows), N) + d.shape[1:]), \
+                i.reshape((len(rows), N) + i.shape[1:])
+        return dist, idx
 
     def knn(self, k):
         """``(B, M, k)`` int64: each model point's ``k`` nearest model points, itself first."""
-        return torch.from_numpy(np.stack([t.query(m, k=k)[1] for t, m in zip(self.trees,
-                                                                             self.points)]))
+        return torch.from_numpy(self._query(self.points, self.owner, k=k)[1])
 
-    def nearest(self, points, max_dist):
-        """Distance ``(B, N)`` (``inf`` beyond ``max_dist``) and index ``(B, N)`` of the nearest
-        model point of each of ``points (B, N, 3)``."""
-        found = [t.query(p, distance_upper_bound=max_dist)
-                 for t, p in zip(self.trees, points.detach().cpu().double().numpy())]
-        dist = torch.from_numpy(np.stack([d for d, _ in found]))
-        idx = torch.from_numpy(np.stack([i for _, i in found]).astype(np.int64))
-        return dist, idx.clamp(max=self.points.shape[1] - 1)  # a miss (index M) is not kept
+    def nearest(self, points, max_dist, rows=None):
+        """Distance ``(B', N)`` (``inf`` beyond ``max_dist``) and index ``(B', N)`` of the nearest
+        model point of each of ``points (B', N, 3)``: the points of clouds ``rows`` (``(B',)``
+        int64; default: all ``B``)."""
+        owner = self.owner if rows is None else self.owner[rows.cpu().numpy()]
+        dist, idx = self._query(points.detach().cpu().double().numpy(), owner,
+                                distance_upper_bound=max_dist)
+        return torch.from_numpy(dist), \
+            torch.from_numpy(idx).clamp(max=self.points.shape[1] - 1)  # a miss (index M) is not kept
 
 
 def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
@@ -76,7 +101,8 @@ def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
         max_dist: match gate in metres (> 0): a moved point farther from its nearest model
             point is left out of the step.
         normals: ``(B, M, 3)`` model normals; default :func:`model_normals`.
-        tol: stop when every pair's step (``|omega|`` in radians plus ``|v|`` in metres) is below.
+        tol: a pair stops once its step (``|omega|`` in radians plus ``|v|`` in metres) is below
+            it, and is left out of the later steps (it would move by less than ``tol`` each).
     Returns:
         ``(B, 4, 4)`` refined poses in ``H``'s dtype; the solve runs in float64.
     """
@@ -90,12 +116,13 @@ def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
     trees = _Trees(model)
     n_model = (model_normals(mdl, trees=trees) if normals is None else normals).double()
     out = H.double().clone()
+    rows = torch.arange(out.shape[0], device=out.device)  # (B',) the pairs still moving
     for _ in range(int(iters)):
-        moved = transform_points(out, src)  # (B, N, 3)
-        dist, nearest = trees.nearest(moved, max_dist)  # (B, N) each, on the CPU
+        moved = transform_points(out[rows], src[rows])  # (B', N, 3)
+        dist, nearest = trees.nearest(moved, max_dist, rows)  # (B', N) each, on the CPU
         dist, nearest = dist.to(moved.device), nearest.to(moved.device)
-        q = gather(mdl, nearest[..., None])[:, :, 0]  # (B, N, 3) the matched model points
-        n = gather(n_model, nearest[..., None])[:, :, 0]  # (B, N, 3) their normals
+        q = gather(mdl[rows], nearest[..., None])[:, :, 0]  # (B', N, 3) the matched model points
+        n = gather(n_model[rows], nearest[..., None])[:, :, 0]  # (B', N, 3) their normals
         keep = (dist < max_dist).double()  # (B, N)
         residual = ((moved - q) * n).sum(-1)  # (B, N) signed point-to-plane distance
         J = torch.cat([torch.linalg.cross(moved, n), n], dim=-1)  # (B, N, 6): d residual / (w, v)
@@ -107,10 +134,11 @@ def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
         A = torch.where(matched[:, None, None], A + 1e-9 * A.diagonal(dim1=1, dim2=2).sum(-1)
                         [:, None, None] * eye, eye)
         step = torch.linalg.solve(A, torch.where(matched[:, None], b, 0.0))  # (B, 6): (omega, v)
-        delta = torch.eye(4, dtype=out.dtype).repeat(out.shape[0], 1, 1)
+        delta = torch.eye(4, dtype=out.dtype).repeat(len(rows), 1, 1)
         delta[:, :3, :3] = so3_exp(step[:, :3])
         delta[:, :3, 3] = step[:, 3:]
-        out = delta @ out
-        if (step[:, :3].norm(dim=1) + step[:, 3:].norm(dim=1)).max() < tol:
+        out[rows] = delta @ out[rows]
+        rows = rows[step[:, :3].norm(dim=1) + step[:, 3:].norm(dim=1) >= tol]  # the others stop
+        if rows.numel() == 0:
             break
     return out.to(H.dtype)

@@ -41,6 +41,35 @@ def test_icp_batch_is_each_pair_alone_and_keeps_the_dtype():
         torch.testing.assert_close(both[b:b + 1], alone, atol=1e-6, rtol=0)
 
 
+def test_copies_of_one_model_share_a_tree_and_converged_pairs_stop(monkeypatch):
+    from minireg import icp as icp_module
+
+    model = _ellipsoid(800, 3)
+    truth = _pose([0.05, 0.02, 0.0], [0.0, 0.01, 0.0])
+    source = transform_points(se3_inverse(truth), model[:, :300])
+    starts = torch.cat([truth, _pose([0.1, 0.0, 0.0], [0.0, 0.0, 0.0]) @ truth,
+                        _pose([0.0, 0.0, 0.3], [0.01, 0.0, 0.0]) @ truth])  # (3, 4, 4)
+    copies = model.expand(3, -1, -1)  # one model, three starts: a registrar's batch
+    trees = icp_module._Trees(copies)
+    assert len(trees.trees) == 1 and trees.owner.tolist() == [0, 0, 0]
+    both = icp_module._Trees(torch.cat([model, model, _ellipsoid(800, 4)]))
+    assert both.owner.tolist() == [0, 0, 1]
+    moved = []
+    real_nearest = icp_module._Trees.nearest
+
+    def counting(self, points, max_dist, rows=None):
+        moved.append(len(points))
+        return real_nearest(self, points, max_dist, rows)
+
+    monkeypatch.setattr(icp_module._Trees, "nearest", counting)
+    together = icp(source.expand(3, -1, -1), copies, starts, iters=40, tol=1e-7)
+    monkeypatch.undo()
+    assert moved[0] == 3 and moved[-1] < 3  # the start at the truth stops first
+    for b in range(3):
+        alone = icp(source, model, starts[b:b + 1], iters=40, tol=1e-7)
+        torch.testing.assert_close(together[b:b + 1], alone, atol=1e-9, rtol=0)
+
+
 def test_icp_gate_leaves_outliers_out():
     model = _ellipsoid(2000, 3)
     truth = _pose([0.03, 0.02, -0.04], [0.004, 0.0, 0.006])
