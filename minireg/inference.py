@@ -17,7 +17,7 @@ from .inference_config import InferenceConfig
 from .lie import transform_points
 from .methods import RegistrationMethod
 from .nets.base import Surrogate
-from .starts import fit_error, start_rotations
+from .starts import fit_error, local_turns, start_rotations
 
 
 class Registrar(RegistrationMethod):
@@ -157,13 +157,31 @@ class Registrar(RegistrationMethod):
 
     def _refined(self, source, model, return_trajectory, starts):
         """:meth:`_register` from ``starts`` starts, then ICP from the kept pose only (if
-        ``refine_iters``; not in the paper): ``H (B, 4, 4)`` [, trajectory]."""
+        ``refine_iters``; not in the paper), then the turn search (``refine_turns_deg``):
+        ``H (B, 4, 4)`` [, trajectory]."""
         out = self._register(source, model, return_trajectory, starts)
-        if not self.config.refine_iters or (starts > 1 and self.config.refine_starts):
-            return out  # no ICP, or _register refined every start already
-        H = icp(source, model, out[0] if return_trajectory else out, self.config.refine_iters,
-                self.config.refine_max_dist, normals=self._model_normals(model))
+        if not self.config.refine_iters:
+            return out
+        H = out[0] if return_trajectory else out
+        if not (starts > 1 and self.config.refine_starts):  # else _register refined every start
+            H = icp(source, model, H, self.config.refine_iters, self.config.refine_max_dist,
+                    normals=self._model_normals(model))
+        if self.config.refine_turns_deg:
+            H = self._turn_search(source, model, H)
         return (H, out[1]) if return_trajectory else H
+
+    def _turn_search(self, source, model, H):
+        """``(B, 4, 4)``: the best fit of ``H`` and its six :func:`~minireg.starts.local_turns`,
+        each refined by ICP (one batched call for all ``6 B``)."""
+        B = H.shape[0]
+        pair = torch.arange(B, device=H.device).repeat_interleave(6)  # (6 B,) pair of each turn
+        turned = local_turns(H, source, self.config.refine_turns_deg).reshape(6 * B, 4, 4)
+        turned = icp(source[pair], model[pair], turned, self.config.refine_iters,
+                     self.config.refine_max_dist, normals=self._model_normals(model)[pair])
+        poses = torch.cat([H[:, None], turned.view(B, 6, 4, 4)], dim=1)  # (B, 7, 4, 4), H first
+        error = self._fit(poses.view(7 * B, 4, 4), source.repeat_interleave(7, 0),
+                          model.repeat_interleave(7, 0)).view(B, 7)
+        return poses[torch.arange(B, device=H.device), error.argmin(dim=1)]  # ties: H
 
     def _model_normals(self, model):
         """ICP's ``(B, M, 3)`` model normals (:func:`~minireg.icp.model_normals`), computed once

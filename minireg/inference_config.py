@@ -50,6 +50,12 @@ class InferenceConfig:
             this many metres; only the others run all ``starts``, and each keeps the better fit
             of its two poses. ``None`` (default): every pair runs every start. Not in the paper;
             chosen on val (``tests/benchmarks/bench_cascade.py``).
+        refine_turns_deg: with ``refine_iters``, after ICP turn the kept pose by plus and minus
+            this many degrees about each axis through the moved scan's centroid
+            (:func:`~minireg.starts.local_turns`: six more poses), refine each by ICP and keep the
+            best fit of the seven: a local search for the ICP minimum next to the one it stopped
+            in. ``0`` (default): none. Not in the paper; chosen on val
+            (``tests/benchmarks/bench_turns.py``).
     """
 
     steps: int = 5
@@ -65,6 +71,7 @@ class InferenceConfig:
     refine_max_dist: float = 0.1
     refine_starts: bool = False
     accept_fit: float | None = None
+    refine_turns_deg: float = 0.0
 
     def __post_init__(self):
         check_count(self.steps, "steps")
@@ -87,6 +94,13 @@ class InferenceConfig:
                 raise ValueError(f"'{name}' must be a number of metres > 0, got {cap!r}")
         check_integer(self.model_cache_size, "model_cache_size", 0)
         check_integer(self.refine_iters, "refine_iters", 0)
+        turn = self.refine_turns_deg
+        if isinstance(turn, bool) or not isinstance(turn, numbers.Real) or not 0 <= turn < 180:
+            raise ValueError(f"'refine_turns_deg' must be a number of degrees in [0, 180), got "
+                             f"{turn!r}")
+        if turn and not self.refine_iters:
+            raise ValueError(f"'refine_turns_deg' ({turn}) needs ICP: set 'refine_iters' > 0 "
+                             "(each turned pose is refined before the fits are compared)")
 
     def replace(self, **overrides):
         """A copy with the named fields changed; ``TypeError`` naming an unknown field."""

@@ -16,10 +16,12 @@ measured on 200k uniform rotations, ``tests/test_starts.py`` checks the bounds).
 """
 
 import itertools
+import math
 
 import torch
 
 from .geometry import check_integer
+from .lie import so3_exp
 
 #: Numbers of starts there are rotation sets for (the identity, D2, T and O).
 STARTS = (1, 4, 12, 24)
@@ -80,3 +82,29 @@ def fit_error(moved, model, truncation=0.02):
     if not truncation > 0:
         raise ValueError(f"'truncation' must be > 0 metres, got {truncation}")
     return torch.cdist(moved, model).amin(dim=-1).clamp(max=truncation).mean(dim=-1)
+
+
+def local_turns(H, source, degrees):
+    """``(B, 6, 4, 4)``: each pose of ``H (B, 4, 4)`` turned by ``+degrees`` and ``-degrees`` about
+    the model frame's x, y and z axes through the centroid of the scan it moves.
+
+    The second search of :class:`~minireg.inference.Registrar` (``refine_turns_deg``): ICP stops
+    in the nearest minimum of its objective, and on a box-like object (LM-O's holepuncher) that
+    is often 5-15 degrees from the true one, which fits a little better. Turning about the moved
+    scan's centroid keeps the scan where it lies on the model, so ICP from each turned pose
+    explores the neighbouring minima only.
+
+    Args:
+        H: ``(B, 4, 4)`` ``T_model_from_source``.
+        source: ``(B, N, 3)`` the scans, metres.
+        degrees: the turn, in degrees.
+    """
+    axes = torch.cat([torch.eye(3), -torch.eye(3)]).to(H) * math.radians(degrees)  # (6, 3)
+    turn = torch.eye(4, dtype=H.dtype, device=H.device).repeat(6, 1, 1)
+    turn[:, :3, :3] = so3_exp(axes)
+    centre = torch.einsum("bij,bj->bi", H[:, :3, :3], source.to(H).mean(1)) + H[:, :3, 3]  # (B, 3)
+    to_centre = torch.eye(4, dtype=H.dtype, device=H.device).repeat(H.shape[0], 1, 1)
+    to_centre[:, :3, 3] = centre
+    from_centre = to_centre.clone()
+    from_centre[:, :3, 3] = -centre
+    return to_centre[:, None] @ turn[None] @ from_centre[:, None] @ H[:, None]

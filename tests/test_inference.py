@@ -173,6 +173,35 @@ def test_refine_starts_keeps_the_start_that_fits_best_after_icp():
         InferenceConfig(refine_starts=1)
 
 
+def test_turn_search_keeps_the_best_fit_of_the_pose_and_its_six_refined_turns():
+    from minireg.icp import icp
+    from minireg.starts import fit_error, local_turns
+
+    net = tiny_net()
+    source, model = pair(B=3)
+    settings = {"steps": 2, "starts": 4, "refine_iters": 3, "refine_starts": True}
+    plain = Registrar(net, DiffusionConfig(), **settings)(source, model)
+    searched = Registrar(net, DiffusionConfig(), **settings, refine_turns_deg=20.0)
+    turned = local_turns(plain, source, 20.0)  # (B, 6, 4, 4), by hand: refine each, compare
+    refined = torch.stack([icp(source, model, turned[:, k], 3, 0.1) for k in range(6)], dim=1)
+    poses = torch.cat([plain[:, None], refined], dim=1)  # (B, 7, 4, 4)
+    fits = torch.stack([fit_error(transform_points(poses[:, k], source), model)
+                        for k in range(7)], dim=1)
+    expected = poses[torch.arange(3), fits.argmin(dim=1)]
+    H = searched(source, model)
+    torch.testing.assert_close(H, expected, rtol=0, atol=1e-5)
+    assert (fit_error(transform_points(H, source), model)
+            <= fit_error(transform_points(plain, source), model) + 1e-7).all()  # never worse
+    one = Registrar(net, DiffusionConfig(), steps=2, refine_iters=3, refine_turns_deg=20.0)
+    H1, trajectory = one(source[0], model[0], return_trajectory=True)  # one start, one pair
+    assert H1.shape == (4, 4) and trajectory.shape == (3, 4, 4)
+    for bad in (-1.0, 180.0, True):
+        with pytest.raises(ValueError, match="'refine_turns_deg' must be a number of degrees"):
+            InferenceConfig(refine_iters=3, refine_turns_deg=bad)
+    with pytest.raises(ValueError, match="'refine_turns_deg' \\(20.0\\) needs ICP"):
+        InferenceConfig(refine_turns_deg=20.0)
+
+
 def test_accept_fit_runs_every_start_only_for_the_pairs_the_first_leaves_poorly_fit():
     from minireg.starts import fit_error
 

@@ -130,3 +130,28 @@ def test_starts_encode_each_model_once_and_bad_settings_are_named():
         Registrar(net, starts=3)
     with pytest.raises(ValueError, match="truncation"):
         Registrar(net, starts=4, fit_truncation=0)
+
+
+@pytest.mark.parametrize("degrees", [0.0, 15.0, 40.0])
+def test_local_turns_turn_each_pose_about_its_moved_scans_centroid(degrees):
+    from minireg.starts import local_turns
+
+    g = torch.Generator().manual_seed(3)
+    H = random_se3(2, trans_scale=0.1, generator=g).double()
+    source = 0.05 * torch.randn(2, 30, 3, generator=g, dtype=torch.float64) + 0.3
+    turned = local_turns(H, source, degrees)
+    assert turned.shape == (2, 6, 4, 4)
+    centre = transform_points(H, source).mean(1)  # (B, 3): where the scan lies on the model
+    for k in range(6):
+        torch.testing.assert_close(transform_points(turned[:, k], source).mean(1), centre)
+        angle = rotation_error_deg(turned[:, k, :3, :3], H[:, :3, :3])
+        torch.testing.assert_close(angle, torch.full((2,), degrees, dtype=torch.float64),
+                                   atol=0.02, rtol=0)  # arccos: about 0.01 deg near zero
+        # the turn is about a model axis: R_turn = R' R^T is a rotation about x, y or z
+        axis = k % 3
+        R_turn = turned[:, k, :3, :3] @ H[:, :3, :3].transpose(1, 2)
+        torch.testing.assert_close(R_turn[:, axis, axis], torch.ones(2, dtype=torch.float64))
+    if degrees:  # plus and minus: opposite turns
+        R_plus = turned[:, 0, :3, :3] @ H[:, :3, :3].transpose(1, 2)
+        R_minus = turned[:, 3, :3, :3] @ H[:, :3, :3].transpose(1, 2)
+        torch.testing.assert_close(R_plus @ R_minus, torch.eye(3, dtype=torch.float64).expand(2, 3, 3))
