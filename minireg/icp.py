@@ -117,15 +117,16 @@ def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
     n_model = (model_normals(mdl, trees=trees) if normals is None else normals).double()
     out = H.double().clone()
     rows = torch.arange(out.shape[0], device=out.device)  # (B',) the pairs still moving
+    src_r, mdl_r, n_r = src, mdl, n_model  # their clouds, cut down only when a pair stops
     for _ in range(int(iters)):
-        moved = transform_points(out[rows], src[rows])  # (B', N, 3)
+        moved = transform_points(out[rows], src_r)  # (B', N, 3)
         dist, nearest = trees.nearest(moved, max_dist, rows)  # (B', N) each, on the CPU
         dist, nearest = dist.to(moved.device), nearest.to(moved.device)
-        q = gather(mdl[rows], nearest[..., None])[:, :, 0]  # (B', N, 3) the matched model points
-        n = gather(n_model[rows], nearest[..., None])[:, :, 0]  # (B', N, 3) their normals
-        keep = (dist < max_dist).double()  # (B, N)
-        residual = ((moved - q) * n).sum(-1)  # (B, N) signed point-to-plane distance
-        J = torch.cat([torch.linalg.cross(moved, n), n], dim=-1)  # (B, N, 6): d residual / (w, v)
+        q = gather(mdl_r, nearest[..., None])[:, :, 0]  # (B', N, 3) the matched model points
+        n = gather(n_r, nearest[..., None])[:, :, 0]  # (B', N, 3) their normals
+        keep = (dist < max_dist).double()  # (B', N)
+        residual = ((moved - q) * n).sum(-1)  # (B', N) signed point-to-plane distance
+        J = torch.cat([torch.linalg.cross(moved, n), n], dim=-1)  # (B', N, 6): d residual / (w, v)
         Jw = J * keep[..., None]
         b = -(Jw * residual[..., None]).sum(1)  # (B, 6)
         A = Jw.transpose(1, 2) @ J  # (B, 6, 6), damped a little: a flat patch leaves a direction
@@ -138,7 +139,9 @@ def icp(source, model, H, iters=30, max_dist=0.1, normals=None, tol=1e-6):
         delta[:, :3, :3] = so3_exp(step[:, :3])
         delta[:, :3, 3] = step[:, 3:]
         out[rows] = delta @ out[rows]
-        rows = rows[step[:, :3].norm(dim=1) + step[:, 3:].norm(dim=1) >= tol]  # the others stop
-        if rows.numel() == 0:
+        moving = step[:, :3].norm(dim=1) + step[:, 3:].norm(dim=1) >= tol  # (B',) the others stop
+        if not moving.any():
             break
+        if not moving.all():
+            rows, src_r, mdl_r, n_r = rows[moving], src_r[moving], mdl_r[moving], n_r[moving]
     return out.to(H.dtype)

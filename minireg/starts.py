@@ -21,7 +21,7 @@ import math
 import torch
 
 from .geometry import check_integer
-from .lie import so3_exp
+from .lie import so3_exp, transform_points
 
 #: Numbers of starts there are rotation sets for (the identity, D2, T and O).
 STARTS = (1, 4, 12, 24)
@@ -99,12 +99,9 @@ def local_turns(H, source, degrees):
         source: ``(B, N, 3)`` the scans, metres.
         degrees: the turn, in degrees.
     """
-    axes = torch.cat([torch.eye(3), -torch.eye(3)]).to(H) * math.radians(degrees)  # (6, 3)
-    turn = torch.eye(4, dtype=H.dtype, device=H.device).repeat(6, 1, 1)
-    turn[:, :3, :3] = so3_exp(axes)
-    centre = torch.einsum("bij,bj->bi", H[:, :3, :3], source.to(H).mean(1)) + H[:, :3, 3]  # (B, 3)
-    to_centre = torch.eye(4, dtype=H.dtype, device=H.device).repeat(H.shape[0], 1, 1)
-    to_centre[:, :3, 3] = centre
-    from_centre = to_centre.clone()
-    from_centre[:, :3, 3] = -centre
-    return to_centre[:, None] @ turn[None] @ from_centre[:, None] @ H[:, None]
+    R = so3_exp(torch.cat([torch.eye(3), -torch.eye(3)]).to(H) * math.radians(degrees))  # (6, 3, 3)
+    c = transform_points(H, source.to(H)).mean(1)  # (B, 3): the moved scan's centroid
+    turn = torch.eye(4, dtype=H.dtype, device=H.device).repeat(H.shape[0], 6, 1, 1)
+    turn[..., :3, :3] = R
+    turn[..., :3, 3] = c[:, None] - torch.einsum("kij,bj->bki", R, c)  # x -> R (x - c) + c
+    return turn @ H[:, None]
