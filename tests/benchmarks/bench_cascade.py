@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rows import COLUMNS
+from rows import COLUMNS, fractions
 
 from minireg.data.bop_synth import load_bop_synth
 from minireg.data.datasets import first_per_object
@@ -57,15 +57,6 @@ def fits(result, label, samples, config):
         out.append(float(fit_error(transform_points(H[None], source[None]), model[None],
                                    config.fit_truncation)))
     return np.array(out)
-
-
-def fractions(re_deg, te_cm, obj_ids):
-    """The four Table 1 columns of per-pair errors (degrees, cm), and each object's 5-degree
-    fraction (``obj_ids``: ``(n,)``)."""
-    cols = dict(zip(COLUMNS, (float(np.mean(re_deg < 5)), float(np.mean(re_deg < 10)),
-                              float(np.mean(te_cm < 1)), float(np.mean(te_cm < 2))), strict=True))
-    per = {str(o): float(np.mean(re_deg[obj_ids == o] < 5)) for o in np.unique(obj_ids)}
-    return {**cols, "re_5deg_by_object": per}
 
 
 def errors(result, label):

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rows import COLUMNS, row_line, row_record
+from rows import fractions, row_line, row_record
 
 from minireg.baselines import refined
 from minireg.data.bop_synth import load_bop_synth
@@ -72,11 +72,7 @@ def from_truth(samples, iters, max_dist):
     ms = (time.perf_counter() - start) * 1000 / len(samples)
     re = rotation_error_deg(H[:, :3, :3], H0[:, :3, :3]).numpy()
     te = translation_error_cm(H[:, :3, 3], H0[:, :3, 3]).numpy()
-    obj = np.array([int(s["obj_id"]) for s in samples])
-    columns = (re < 5, re < 10, te < 1, te < 2)
-    return {**{c: float(np.mean(v)) for c, v in zip(COLUMNS, columns, strict=True)},
-            "time_ms": ms, "re_5deg_by_object": {str(o): float(np.mean(re[obj == o] < 5))
-                                                 for o in np.unique(obj)},
+    return {**fractions(re, te, [int(s["obj_id"]) for s in samples]), "time_ms": ms,
             "re_deg_median": float(np.median(re))}
 
 
