@@ -165,8 +165,10 @@ RECIPES = {r.name: r for r in (
     # Table 1's LM-O RPMNet rows: the plain row (training, not shipped yet) trains as the TUD-L
     # one, longer, with the epoch kept on val; the Diff- row (shipped) takes TUD-L's Diff-RPMNet
     # stages on LM's objects in clutter, each kept epoch chosen on val (docs/training-log.md).
-    Recipe("lmo/rpmnet", "lmo-synth", {**_RPMNET, "mode": "plain"},
-           (Stage("from scratch", 10, keep="val"),)),
+    Recipe("lmo/rpmnet", "lmo-synth", {**_RPMNET, "mode": "plain"}, (
+        Stage("from scratch", 10, keep="val"),
+        Stage("the same at a lower learning rate", 6, {"lr": 3e-4}, keep="val"),
+    )),
     Recipe("lmo/diff-rpmnet", "lmo-synth", {**_RPMNET, "mode": "diffusion"}, (
         Stage("from scratch", 10, keep="val"),
         Stage("the first reverse step drawn for half the pairs", 6, _FIRST_STEP, keep="val"),
