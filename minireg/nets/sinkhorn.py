@@ -7,6 +7,19 @@ import torch
 _LOG_FLOOR = -60.0  # smallest exponent kept in the Sinkhorn kernel (see _SinkhornMatch)
 
 
+def _times(K, x):
+    """``K @ x`` for ``K (B, N, M)``, ``x (B, M, C)``, computed as ``(x^T K^T)^T``: for a thin
+    ``x`` PyTorch's CPU batched product is up to 5x faster this way round (32 x 512 x 1024, one
+    thread: 22 -> 4 ms at C = 1; ``tests/benchmarks/bench_sinkhorn.py``)."""
+    return (x.transpose(-1, -2) @ K.transpose(-1, -2)).transpose(-1, -2)
+
+
+def _t_times(K, y):
+    """``K^T @ y`` for ``K (B, N, M)``, ``y (B, N, C)``, as ``(y^T K)^T``: the product reads ``K``
+    row by row (72 -> 4 ms at C = 1, as :func:`_times`)."""
+    return (y.transpose(-1, -2) @ K).transpose(-1, -2)
+
+
 class _SinkhornMatch(torch.autograd.Function):
     """``P V`` for the slack-Sinkhorn matrix ``P`` of ``log_alpha`` (see :func:`sinkhorn_match`).
 
@@ -29,11 +42,11 @@ class _SinkhornMatch(torch.autograd.Function):
         b = log_alpha.new_ones(log_alpha.shape[0], log_alpha.shape[2], 1)
         As, Bs = [], [b]
         for _ in range(n_iters):
-            a = 1.0 / (K @ b + slack)  # (B, N, 1), row normalisation
-            b = 1.0 / (K.transpose(-1, -2) @ a + 1.0)  # (B, M, 1), column normalisation
+            a = 1.0 / (_times(K, b) + slack)  # (B, N, 1), row normalisation
+            b = 1.0 / (_t_times(K, a) + 1.0)  # (B, M, 1), column normalisation
             As.append(a)
             Bs.append(b)
-        KbV = K @ (b * values)  # (B, N, C)
+        KbV = _times(K, b * values)  # (B, N, C)
         ctx.save_for_backward(K, values, torch.cat(As, -1), torch.cat(Bs, -1), KbV)
         return a * KbV
 
@@ -42,16 +55,16 @@ class _SinkhornMatch(torch.autograd.Function):
         K, V, A, Bv, KbV = ctx.saved_tensors  # A (B, N, T), Bv (B, M, T + 1)
         a, b = A[..., -1:], Bv[..., -1:]
         aG = a * G  # (B, N, C)
-        KT_aG = K.transpose(-1, -2) @ aG  # (B, M, C)
+        KT_aG = _t_times(K, aG)  # (B, M, C)
         grad_values = b * KT_aG  # P^T G
         g_a = (G * KbV).sum(-1, keepdim=True)  # ((G V^T) * K) b
         g_b = (V * KT_aG).sum(-1, keepdim=True)  # ((G V^T) * K)^T a
         left, right = [aG], [b * V]  # direct term (G V^T) * a b^T
         for t in range(A.shape[-1] - 1, -1, -1):
             g_z = -Bv[..., t + 1:t + 2] ** 2 * g_b
-            g_a = g_a + K @ g_z
+            g_a = g_a + _times(K, g_z)
             g_y = -A[..., t:t + 1] ** 2 * g_a
-            g_b = K.transpose(-1, -2) @ g_y
+            g_b = _t_times(K, g_y)
             left += [A[..., t:t + 1], g_y]
             right += [g_z, Bv[..., t:t + 1]]
             g_a = 0.0
