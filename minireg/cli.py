@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from .allocator import reexec_with_jemalloc
 from .cli_args import build_parser
 from .cli_checks import export_path, train_config_from_args
 from .data.datasets import RENDERS
@@ -247,9 +248,12 @@ COMMANDS = {"train": cmd_train, "eval": cmd_eval, "export": cmd_export, "synth":
 
 
 def main(argv=None):
+    from_shell = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     args.argv = argv  # the command line a card records
+    if from_shell and args.command == "train":  # not for a call from Python (tests, notebooks)
+        reexec_with_jemalloc()
     if hasattr(args, "check"):  # flags that need each other or the file system
         args.check(args)
     try:
