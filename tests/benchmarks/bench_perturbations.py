@@ -28,8 +28,9 @@ from minireg.data.datasets import get_dataset, spread_per_object
 from minireg.data.pairs import build_pairs
 from minireg.data.perturb import PERTURBATIONS, perturb_split
 from minireg.evaluate import evaluate
-from minireg.experiments import TABLE2_KEYS, shipped_methods
+from minireg.experiments import shipped_methods
 from minireg.metrics import paired_bootstrap
+from minireg.paper import TABLE2_KEYS
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
