@@ -9,10 +9,13 @@ the change at 5 degrees against the clean split, paired (95% bootstrap interval;
 perturbed split loses, too few points left, say, counts as a miss there).
 
     python tests/benchmarks/bench_perturbations.py [--dataset tudl|lmo] [--methods Diff-DCP ...]
-        [--per-object N] [--perturbations NAME ...] [--seed 0] [--out FILE]
+        [--per-object N] [--perturbations NAME ...] [--preset NAME] [--seed 0] [--out FILE]
+
+``--preset``: each row's card preset instead of its Table 1 row (the pipelines beside the paper,
+e.g. ``best``: several starts and ICP; rows whose card has none are skipped).
 
 Needs the render's val split (``MINIREG_BOP_MODELS`` for the models). Prints a table and writes
-JSON (default ``results/perturbations_DATASET_val.json``).
+JSON (default ``results/perturbations_DATASET_val[_PRESET].json``).
 """
 
 import argparse
@@ -28,7 +31,7 @@ from minireg.data.datasets import get_dataset, spread_per_object
 from minireg.data.pairs import build_pairs
 from minireg.data.perturb import PERTURBATIONS, perturb_split
 from minireg.evaluate import evaluate
-from minireg.experiments import shipped_methods
+from minireg.experiments import preset_methods, shipped_methods
 from minireg.metrics import paired_bootstrap
 from minireg.paper import TABLE2_KEYS
 
@@ -62,6 +65,7 @@ def main():
                    help="N val targets per object, evenly spaced (default: all)")
     p.add_argument("--perturbations", nargs="+", default=list(PERTURBATIONS),
                    choices=list(PERTURBATIONS))
+    p.add_argument("--preset", default=None, help="each row's card preset (e.g. best)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
@@ -72,6 +76,10 @@ def main():
     methods, missing = shipped_methods(args.methods, folder=entry.checkpoints)
     if missing:
         print(f"no shipped checkpoint for {missing}: skipped")
+    if args.preset:
+        methods, missing = preset_methods(methods, args.preset)
+        if missing:
+            print(f"no preset {args.preset!r} in the cards of {missing}: skipped")
     clean = build_pairs(root, split="val", targets=targets, progress=False).samples
     clean = spread_per_object(clean, args.per_object) if args.per_object else clean
     keys = [_key(s) for s in clean]
@@ -106,8 +114,10 @@ def main():
     meta = {"dataset": args.dataset, "split": "val", "targets": n, "seed": args.seed,
             "command": "python tests/benchmarks/bench_perturbations.py " +
                        f"--dataset {args.dataset} --methods {' '.join(args.methods)}" +
-                       (f" --per-object {args.per_object}" if args.per_object else "")}
-    out = args.out or RESULTS / f"perturbations_{args.dataset}_val.json"
+                       (f" --per-object {args.per_object}" if args.per_object else "") +
+                       (f" --preset {args.preset}" if args.preset else "")}
+    suffix = f"_{args.preset}" if args.preset else ""
+    out = args.out or RESULTS / f"perturbations_{args.dataset}_val{suffix}.json"
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     write_markdown(out)
     print(f"wrote {out} and {out.with_suffix('.md').name}")
