@@ -15,7 +15,8 @@ import sys
 JEMALLOC_PATHS = ("/usr/lib/x86_64-linux-gnu/libjemalloc.so.2",
                   "/usr/lib/aarch64-linux-gnu/libjemalloc.so.2",
                   "/usr/lib64/libjemalloc.so.2", "/usr/local/lib/libjemalloc.so.2")
-#: Keep freed memory: no decay of dirty or muzzy pages, no separate arena for large blocks.
+#: The settings measured in ``docs/training-log.md``: freed pages never decay (kept for the next
+#: step), and ``oversize_threshold:0`` as those runs had it.
 MALLOC_CONF = "oversize_threshold:0,dirty_decay_ms:-1,muzzy_decay_ms:-1"
 #: Set to ``0`` to keep the system allocator.
 SWITCH = "MINIREG_JEMALLOC"
