@@ -13,6 +13,8 @@ import argparse
 import json
 from pathlib import Path
 
+from rows import THRESHOLDS
+
 from minireg.data.datasets import RENDERS, get_dataset
 from minireg.evaluate import evaluate
 from minireg.experiments import SHIPPED, shipped_methods
@@ -20,8 +22,6 @@ from minireg.metrics import paired_bootstrap
 from minireg.recipes import get_recipe
 
 RESULTS = Path(__file__).parent / "results"
-COLUMNS = {"re_5deg": ("re_deg", 5.0), "re_10deg": ("re_deg", 10.0), "te_1cm": ("te_cm", 1.0),
-           "te_2cm": ("te_cm", 2.0)}
 
 
 def _row(recipe):
@@ -44,9 +44,9 @@ def compare(name, regrown, splits, progress=False):
     for split in splits:
         samples = list(entry.pairs(split).samples)
         result = evaluate(methods, samples, progress=progress)
-        block = {m: {k: round(result.summary(m)[k], 4) for k in COLUMNS} for m in methods}
+        block = {m: {k: round(result.summary(m)[k], 4) for k in THRESHOLDS} for m in methods}
         block["regrown - shipped"] = {}
-        for key, (field, threshold) in COLUMNS.items():
+        for key, (field, threshold, _) in THRESHOLDS.items():
             b = paired_bootstrap(result.values("shipped", field), result.values("regrown", field),
                                  threshold)
             block["regrown - shipped"][key] = {k: round(v, 4) if isinstance(v, float) else v
@@ -56,15 +56,15 @@ def compare(name, regrown, splits, progress=False):
 
 
 def _print(out):
-    titles = ["5 deg", "10 deg", "1 cm", "2 cm"]
+    titles = [label for _, _, label in THRESHOLDS.values()]
     print(f"{out['recipe']} ({out['row']}): regrown {out['regrown']} against the shipped one")
     for split, block in out["splits"].items():
         print(f"  {split} ({block['pairs']} pairs): {' / '.join(titles)}")
         for m in ("shipped", "regrown"):
-            print(f"    {m:<8} " + " / ".join(f"{block[m][k]:.3f}" for k in COLUMNS))
+            print(f"    {m:<8} " + " / ".join(f"{block[m][k]:.3f}" for k in THRESHOLDS))
         d = block["regrown - shipped"]
         print("    diff     " + " / ".join(
-            f"{d[k]['diff']:+.3f} ({d[k]['low']:+.3f}..{d[k]['high']:+.3f})" for k in COLUMNS))
+            f"{d[k]['diff']:+.3f} ({d[k]['low']:+.3f}..{d[k]['high']:+.3f})" for k in THRESHOLDS))
 
 
 def main():

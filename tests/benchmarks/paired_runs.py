@@ -2,7 +2,7 @@
 
 A row shipped after a table's run is scored in a run of its own; this pairs it with a row of the
 earlier run, target by target (the targets must be the same, in the same order: checked), at the
-four Table 1 thresholds (:meth:`minireg.results.EvalResult.paired_bootstrap`, 95%).
+four Table 1 thresholds (:func:`minireg.metrics.paired_bootstrap`, 95%).
 
     python tests/benchmarks/paired_runs.py A.json ROW_A B.json ROW_B
 
@@ -12,10 +12,10 @@ in both). Nothing is written: the results files that quote it name this command.
 
 import argparse
 
-from minireg.results import EvalResult
+from rows import THRESHOLDS
 
-THRESHOLDS = (("re_deg", 5.0, "5 deg"), ("re_deg", 10.0, "10 deg"), ("te_cm", 1.0, "1 cm"),
-              ("te_cm", 2.0, "2 cm"))
+from minireg.metrics import paired_bootstrap
+from minireg.results import EvalResult
 
 
 def targets(result):
@@ -32,11 +32,9 @@ def main():
     a, b = EvalResult.from_json(args.run_a), EvalResult.from_json(args.run_b)
     if targets(a) != targets(b):
         raise SystemExit(f"{args.run_a} and {args.run_b} hold different targets: not paired")
-    a.errors[f"A: {args.row_a}"] = a.errors.pop(args.row_a)
-    a.errors[f"B: {args.row_b}"] = b.errors[args.row_b]
     print(f"{args.row_b} ({args.run_b}) minus {args.row_a} ({args.run_a}), {len(a.instances)} targets:")
-    for field, threshold, label in THRESHOLDS:
-        r = a.paired_bootstrap(f"A: {args.row_a}", f"B: {args.row_b}", field, threshold)
+    for field, threshold, label in THRESHOLDS.values():
+        r = paired_bootstrap(a.values(args.row_a, field), b.values(args.row_b, field), threshold)
         print(f"  {label}: {r['diff']:+.3f} ({r['low']:+.3f}..{r['high']:+.3f}; "
               f"{r['only_b']} gained, {r['only_a']} lost)")
 

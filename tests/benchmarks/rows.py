@@ -1,18 +1,23 @@
 """What the val benchmarks that compare rows (``bench_starts``, ``bench_refine``, ``bench_cascade``,
-``bench_turns``) keep and print."""
+``bench_turns``, ``bench_regrow``, ``paired_runs``) keep and print: the four Table 1 columns."""
 
 import numpy as np
 
-COLUMNS = ("re_5deg", "re_10deg", "te_1cm", "te_2cm")
+from minireg.paper import TABLE2_KEYS
+
+COLUMNS = TABLE2_KEYS  # the summary keys of the four Table 1 columns
+#: Each column's per-pair error, its threshold (degrees, cm) and its label.
+THRESHOLDS = dict(zip(COLUMNS, (("re_deg", 5.0, "5 deg"), ("re_deg", 10.0, "10 deg"),
+                                ("te_cm", 1.0, "1 cm"), ("te_cm", 2.0, "2 cm")), strict=True))
 
 
 def fractions(re_deg, te_cm, obj_ids):
     """The four Table 1 columns of per-pair errors ``(n,)`` (degrees, cm), and each object's
     5-degree fraction (``obj_ids``: ``(n,)``): the keys of :func:`row_record` without the time."""
-    re_deg, te_cm, obj_ids = np.asarray(re_deg), np.asarray(te_cm), np.asarray(obj_ids)
-    columns = (re_deg < 5, re_deg < 10, te_cm < 1, te_cm < 2)
-    per = {str(o): float(np.mean(re_deg[obj_ids == o] < 5)) for o in np.unique(obj_ids)}
-    return {**{c: float(np.mean(v)) for c, v in zip(COLUMNS, columns, strict=True)},
+    errors = {"re_deg": np.asarray(re_deg), "te_cm": np.asarray(te_cm)}
+    obj_ids = np.asarray(obj_ids)
+    per = {str(o): float(np.mean(errors["re_deg"][obj_ids == o] < 5)) for o in np.unique(obj_ids)}
+    return {**{c: float(np.mean(errors[field] < thr)) for c, (field, thr, _) in THRESHOLDS.items()},
             "re_5deg_by_object": per}
 
 
