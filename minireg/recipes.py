@@ -147,7 +147,14 @@ RECIPES = {r.name: r for r in (
         Stage("the same at a lower learning rate", 6,
               {**_ONE_SIZE, **_FROG_TWICE, "lr": 3e-4}, keep="val"),
     ), export={"inference": {"schedule": "linear"}}),
-    Recipe("tudl/rpmnet", "tudl-synth", {**_RPMNET, "mode": "plain"}, (Stage("from scratch", 6),)),
+    # Stage 2: on val after stage 1 the frog is 0.00 at 5 degrees (dragon 0.64, can 0.13), so the
+    # frog's pairs twice, as the Diff- recipes' stage that lifted their frog, at the lower rate
+    # that lifted LM-O's plain RPMNet; each epoch scored on val.
+    Recipe("tudl/rpmnet", "tudl-synth", {**_RPMNET, "mode": "plain"}, (
+        Stage("from scratch", 6),
+        Stage("the frog's pairs twice at a lower learning rate", 10,
+              {**_FROG_TWICE, "lr": 3e-4}, keep="val"),
+    )),
     Recipe("tudl/diff-rpmnet", "tudl-synth", {**_RPMNET, "mode": "diffusion"}, (
         Stage("from scratch", 6),
         Stage("the first reverse step drawn for half the pairs", 7, _FIRST_STEP),
