@@ -18,13 +18,14 @@ from pathlib import Path
 from .allocator import reexec_with_jemalloc
 from .cli_args import build_parser
 from .cli_checks import export_path, train_config_from_args
-from .data.datasets import RENDERS
+from .data.datasets import RENDERS, WIDE_RENDERS
 
 # ---- commands ---------------------------------------------------------------------------------
 
-def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
+def _samples(dataset, root, split, limit=None, seed=0, flag="--root", wide=False):
     """Pairs of ``split`` of ``dataset`` (a :data:`~minireg.data.datasets.DATASETS` name): from the
-    BOP folder ``root`` (the value of ``flag``), or from the dataset's render when ``root`` is None.
+    BOP folder ``root`` (the value of ``flag``), or from the dataset's render when ``root`` is None
+    (its widened copy with ``wide``).
 
     Exits with one line when the BOP files are unreadable, or when every pair was skipped (after
     printing the :class:`~minireg.data.pair_config.PairReport` that says why, to stderr).
@@ -35,7 +36,7 @@ def _samples(dataset, root, split, limit=None, seed=0, flag="--root"):
     entry = get_dataset(dataset)
     kwargs = {} if root is None else {"seed": seed}
     try:
-        pairs = entry.pairs(split, root, **kwargs)
+        pairs = entry.pairs(split, root, wide=wide, **kwargs)
     except BopFormatError as e:
         source = f"{flag} {root}" if root is not None else f"the {entry.title(False)} render"
         raise SystemExit(f"minireg: error: {source}: {e}") from None
@@ -71,7 +72,7 @@ def cmd_train(args):
     dataset = RENDERS[args.data] if render else args.dataset
     split = args.split or "train"
     samples, _ = _samples(dataset, None if render else args.data, split, args.limit, args.seed,
-                          flag="--data")
+                          flag="--data", wide=args.data in WIDE_RENDERS and split == "train")
     from .data.dataset import Augment, PairDataset
     from .data.datasets import repeat_objects
 

@@ -119,7 +119,9 @@ def build_parser():
     t.add_argument("--mode", choices=MODES, default=TRAIN["mode"])
     t.add_argument("--data", default="synth",
                    help="'synth' (minireg-synth), 'tudl-synth' / 'lmo-synth' (renders of the "
-                        "benchmarks' objects) or a real BOP dataset folder (with --dataset)")
+                        "benchmarks' objects), 'tudl-synth-wide' / 'lmo-synth-wide' (the same, "
+                        "each training image perturbed its own way: sensor noise, mask errors, "
+                        "occluders in the mask) or a real BOP dataset folder (with --dataset)")
     t.add_argument("--dataset", choices=[d for d in DATASETS if d != "synth"], default="tudl",
                    help="which BOP dataset --data points at (chooses the training split)")
     t.add_argument("--split", default=None, help="override the training split folder")

@@ -31,7 +31,7 @@ from pathlib import Path
 from .atomic import write_text_atomic
 from .checkpoint import epochs_completed, export_run_state, load_checkpoint, read_checkpoint
 from .data.dataset import Augment, PairDataset
-from .data.datasets import RENDERS, get_dataset, repeat_objects
+from .data.datasets import RENDERS, WIDE_RENDERS, get_dataset, repeat_objects
 from .diffusion import DiffusionConfig
 from .evaluate import evaluate
 from .inference import Registrar
@@ -197,7 +197,8 @@ def get_recipe(name):
 def training_set(recipe, stage, limit=None, seed=0):
     """The stage's training pairs as a :class:`~minireg.data.dataset.PairDataset` (fresh points,
     noise and augmentation every epoch); ``limit``: only the first pairs (a smoke run)."""
-    samples = list(get_dataset(RENDERS[recipe.data]).pairs("train").samples)[:limit]
+    wide = recipe.data in WIDE_RENDERS
+    samples = list(get_dataset(RENDERS[recipe.data]).pairs("train", wide=wide).samples)[:limit]
     if recipe.repeats(stage):
         samples = repeat_objects(samples, recipe.repeats(stage))
     return PairDataset(samples, **recipe.points, augment=Augment(), seed=seed)

@@ -279,6 +279,30 @@ def test_ensure_is_stamped_and_rerenders_on_change(tudl_render, tmp_path):
         bs.ensure_bop_synth(spec, "test", models_dir=tmp_path / "none", root=root)
 
 
+def test_the_widened_copy_is_drawn_once_beside_the_render_and_stamped(tudl_render):
+    spec, root = tudl_render
+    wide = bs.ensure_wide(spec, "train", progress=False, root=root)
+    assert wide == root.with_name(root.name + "-wide")
+    stamp = json.loads((wide / "train_synt.minireg.json").read_text())
+    assert stamp["render"] == json.loads((root / "train_synt.minireg.json").read_text())
+    assert stamp["wide_version"] == bs.WIDE_VERSION and stamp["seed"] == 0
+    assert stamp["report"]["images"] == 3 * 3  # tiny: 3 scenes of 3 images
+    mtime = (wide / "train_synt.minireg.json").stat().st_mtime_ns
+    assert bs.ensure_wide(spec, "train", progress=False, root=root) == wide
+    assert (wide / "train_synt.minireg.json").stat().st_mtime_ns == mtime, "drawn again"
+    clean, widened = (bs.load_bop_synth(spec, "train", root=root, progress=False, n_source=64,
+                                        n_model=128, cache=False, wide=w) for w in (False, True))
+
+    def accounted(pairs):  # every instance is kept, skipped or filtered, never dropped
+        r = pairs.report
+        return r.n_kept + sum(r.skipped.values()) + sum(r.filtered.values())
+
+    assert len(widened) >= 1 and accounted(widened) == accounted(clean)
+    per_image = json.loads((wide / "train_synt_widened.json").read_text())["per_image"]
+    touched = {k for k, labels in per_image.items() if labels}
+    assert touched, "no image of the tiny split was perturbed"
+
+
 def test_minireg_synth_stamps_ignore_the_new_layout_fields():
     meta = synth.config_meta(synth.MINIREG_SYNTH)
     assert "view" not in meta["config"]["layout"] and "occluders" not in meta["config"]["layout"]

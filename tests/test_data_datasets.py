@@ -63,3 +63,14 @@ def test_entries_name_their_objects():
     assert get_dataset("lmo").objects == get_dataset("lm").objects  # LM-O uses LM's objects
     assert get_dataset("synth").objects == {}  # minireg-synth's stamp names its objects
     assert all(entry.name == key for key, entry in DATASETS.items())
+
+
+def test_only_a_render_has_a_widened_copy(tmp_path):
+    from minireg.data.datasets import RENDERS, WIDE_RENDERS
+
+    assert set(WIDE_RENDERS) <= set(RENDERS)
+    assert {RENDERS[w] for w in WIDE_RENDERS} == {"tudl", "lmo"}
+    with pytest.raises(ValueError, match="only the BOP renders have a widened copy"):
+        get_dataset("tudl").pairs("train", root=tmp_path, wide=True)
+    with pytest.raises(ValueError, match="minireg-synth"):
+        get_dataset("synth").pairs("train", wide=True)

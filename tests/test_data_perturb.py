@@ -1,5 +1,7 @@
 """Sensor and mask perturbations (minireg.data.perturb): each does what its name says."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -99,3 +101,42 @@ def test_perturb_split_writes_a_bop_split_the_pair_builder_reads(tiny_bop_seed3,
     same = read_depth_mm(out / "test" / scene / "depth" / "000000.png", 1.0)
     assert np.array_equal(same, read_depth_mm(tiny_bop_seed3 / "test" / scene / "depth" /
                                               "000000.png", 1.0))
+
+
+def test_draw_wide_covers_every_family_and_the_val_tables_sizes():
+    """Over many images every family is drawn, some images get none and some several, and the
+    sizes the val table measures (noise x2 and x3, masks by 2-3 px, 10% blobs, 2 mm steps) lie
+    inside the drawn ranges."""
+    rng = np.random.default_rng(0)
+    draws = [[label for label, _ in perturb.draw_wide(rng)] for _ in range(400)]
+    families = {perturb._family(label) for labels in draws for label in labels}
+    assert families == {"mask eroded", "mask dilated", "mask shifted", "box occluder in the mask",
+                        "missing blobs", "flying pixels", "depth noise", "flat noise",
+                        "quantised"}
+    sizes = [len(labels) for labels in draws]
+    assert min(sizes) == 0 and max(sizes) >= 4
+    noise = [float(lb.split("x")[-1]) for labels in draws for lb in labels if "depth noise" in lb]
+    assert min(noise) < 2.0 and max(noise) > 3.0
+    pixels = {int(lb.split()[2]) for labels in draws for lb in labels if lb.startswith("mask")}
+    assert pixels == {1, 2, 3}
+
+
+def test_widen_split_perturbs_each_image_its_own_way_and_reports_it(tiny_bop_seed3, tmp_path):
+    split = "train_synt"
+    report = perturb.widen_split(tiny_bop_seed3, tmp_path / "wide", split, seed=1)
+    saved = json.loads((tmp_path / "wide" / f"{split}_widened.json").read_text())
+    assert report["images"] == len(saved["per_image"]) == 2
+    labels = [lb for image in saved["per_image"].values() for lb in image]
+    assert sum(report["applied"].values()) == len(labels)
+    assert report["untouched"] == sum(not image for image in saved["per_image"].values())
+    clean = build_pairs(tiny_bop_seed3, split=split, targets=None, progress=False)
+    wide = build_pairs(tmp_path / "wide", split=split, targets=None, progress=False)
+    assert len(wide.samples) + sum(wide.report.skipped.values()) == len(clean.samples) + sum(
+        clean.report.skipped.values())
+    again = perturb.widen_split(tiny_bop_seed3, tmp_path / "again", split, seed=1)
+    assert again == report  # each image draws from (seed, scene, image)
+    for image in saved["per_image"]:
+        scene, stem = image.split("/")
+        a, b = (read_depth_mm(root / split / scene / "depth" / f"{stem}.png", 1.0)
+                for root in (tmp_path / "wide", tmp_path / "again"))
+        assert np.array_equal(a, b)

@@ -196,11 +196,49 @@ def ensure_bop_synth(name, split="test", models_dir=None, progress=True, root=No
     return root
 
 
-def load_bop_synth(name, split="test", models_dir=None, progress=True, root=None,
+#: The version of :func:`.perturb.draw_wide` a widened copy was drawn with (in its stamp; a new
+#: draw, a new version, and the copies are drawn again).
+WIDE_VERSION = 1
+
+
+def ensure_wide(name, split="train", models_dir=None, progress=True, root=None, seed=0):
+    """The widened copy of one split of a BOP render (:func:`.perturb.widen_split`: each image's
+    depth and masks perturbed its own way), drawn on first use beside the render as
+    ``{root}-wide``; returns its root. Its stamp records the render's stamp, ``WIDE_VERSION`` and
+    ``seed``, and the report (images, and how many got each perturbation family)."""
+    from .perturb import widen_split
+
+    clean = ensure_bop_synth(name, split, models_dir, progress, root)
+    sdir = _split_dir(split)
+    wide = clean.with_name(clean.name + "-wide")
+    meta = {"render": json.loads((clean / f"{sdir}.minireg.json").read_text()),
+            "wide_version": WIDE_VERSION, "seed": seed}
+    stamp = wide / f"{sdir}.minireg.json"
+
+    def current():
+        return stamp.exists() and {k: v for k, v in json.loads(stamp.read_text()).items()
+                                   if k != "report"} == meta
+
+    if not current():
+        with split_lock(wide, sdir):
+            if not current():
+                if progress:
+                    print(f"widening {clean.name}/{sdir} into {wide.name} (each image perturbed "
+                          "its own way)")
+                report = widen_split(clean, wide, sdir, seed=seed, targets=TARGETS.get(sdir))
+                bop_format.write_json(stamp, {**meta, "report": report})
+    return wide
+
+
+def load_bop_synth(name, split="test", models_dir=None, progress=True, root=None, wide=False,
                    **build_pairs_kwargs):
     """``build_pairs`` on a BOP render (rendered if needed): val / test use their BOP'19-style
-    targets, train every annotated instance with the training filters."""
-    root = ensure_bop_synth(name, split, models_dir, progress, root)
+    targets, train every annotated instance with the training filters. ``wide``: on the split's
+    widened copy (:func:`ensure_wide`) instead."""
+    if wide:
+        root = ensure_wide(name, split, models_dir, progress, root)
+    else:
+        root = ensure_bop_synth(name, split, models_dir, progress, root)
     sdir = _split_dir(split)
     build_pairs_kwargs.setdefault("targets", TARGETS.get(sdir))
     return build_pairs(root, split=sdir, **build_pairs_kwargs)

@@ -59,9 +59,13 @@ class DatasetEntry:
         return (f"{root} is not {self.label}: objects {foreign} of {path} are not {self.label}'s "
                 f"(its objects {sorted(ours)}, diameters {ours} mm); pick its --dataset")
 
-    def pairs(self, split="test", root=None, **build_pairs_kwargs):
+    def pairs(self, split="test", root=None, wide=False, **build_pairs_kwargs):
         """A ``PairSet`` of ``split`` (``train``, ``val``, ``test``): from the BOP folder ``root``
-        if given, else from the render (generated on first use)."""
+        if given, else from the render (generated on first use); ``wide``: from the render's
+        widened copy (:func:`~minireg.data.bop_synth.ensure_wide`)."""
+        if wide and (root is not None or self.render in (None, "minireg-synth")):
+            raise ValueError(f"wide: only the BOP renders have a widened copy, not "
+                             f"{root or self.label}")
         if root is not None:
             targets = "test_targets_bop19.json" if split == "test" else None
             bop_split = self.real_train_split if split == "train" else split
@@ -77,7 +81,7 @@ class DatasetEntry:
             return load_minireg_synth(split, progress=False, **build_pairs_kwargs)
         from .bop_synth import load_bop_synth
 
-        return load_bop_synth(self.render, split, progress=False, **build_pairs_kwargs)
+        return load_bop_synth(self.render, split, progress=False, wide=wide, **build_pairs_kwargs)
 
     def title(self, real):
         """Table 1's column title: the label, or what the render is when not ``real``."""
@@ -109,7 +113,12 @@ DATASETS = {
 
 #: ``train --data NAME`` (and a recipe's ``data``): the project's renders of a dataset's objects,
 #: no download needed, as the dataset whose render they are.
-RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo"}
+RENDERS = {"synth": "synth", "tudl-synth": "tudl", "lmo-synth": "lmo",
+           "tudl-synth-wide": "tudl", "lmo-synth-wide": "lmo"}
+#: The renders whose training images are widened (each perturbed its own way: sensor noise, mask
+#: errors, missing blobs, flying pixels, occluders in the mask; :func:`~minireg.data.perturb.
+#: draw_wide`); their val and test splits are the clean ones, where settings are chosen.
+WIDE_RENDERS = ("tudl-synth-wide", "lmo-synth-wide")
 
 
 def get_dataset(name):

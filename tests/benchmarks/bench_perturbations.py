@@ -9,10 +9,13 @@ the change at 5 degrees against the clean split, paired (95% bootstrap interval;
 perturbed split loses, too few points left, say, counts as a miss there).
 
     python tests/benchmarks/bench_perturbations.py [--dataset tudl|lmo] [--methods Diff-DCP ...]
-        [--per-object N] [--perturbations NAME ...] [--preset NAME] [--seed 0] [--out FILE]
+        [--per-object N] [--perturbations NAME ...] [--preset NAME] [--checkpoint ROW=PATH]
+        [--seed 0] [--out FILE]
 
 ``--preset``: each row's card preset instead of its Table 1 row (the pipelines beside the paper,
-e.g. ``best``: several starts and ICP; rows whose card has none are skipped).
+e.g. ``best``: several starts and ICP; rows whose card has none are skipped). ``--checkpoint``:
+that checkpoint or run state (``epochNNN.pt``) as the row instead of the shipped one, to score a
+training run (a widened one, say) before it is shipped.
 
 Needs the render's val split (``MINIREG_BOP_MODELS`` for the models). Prints a table and writes
 JSON (default ``results/perturbations_DATASET_val[_PRESET].json``).
@@ -57,6 +60,12 @@ def _errors(result, method, n, present, field="re_deg"):
     return out
 
 
+def _row_path(value):
+    if "=" not in value:
+        raise argparse.ArgumentTypeError(f"expected ROW=PATH, got {value!r}")
+    return tuple(value.split("=", 1))
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", choices=["tudl", "lmo"], default="tudl")
@@ -66,6 +75,8 @@ def main():
     p.add_argument("--perturbations", nargs="+", default=list(PERTURBATIONS),
                    choices=list(PERTURBATIONS))
     p.add_argument("--preset", default=None, help="each row's card preset (e.g. best)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="ROW=PATH",
+                   type=_row_path, help="run PATH as ROW instead of the shipped checkpoint")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args()
@@ -73,7 +84,8 @@ def main():
     entry = get_dataset(args.dataset)
     root = ensure_bop_synth(entry.render, "val", progress=False)
     targets = "val_targets_bop19.json"
-    methods, missing = shipped_methods(args.methods, folder=entry.checkpoints)
+    methods, missing = shipped_methods(args.methods, folder=entry.checkpoints,
+                                       checkpoints=dict(args.checkpoint))
     if missing:
         print(f"no shipped checkpoint for {missing}: skipped")
     if args.preset:
@@ -115,7 +127,8 @@ def main():
             "command": "python tests/benchmarks/bench_perturbations.py " +
                        f"--dataset {args.dataset} --methods {' '.join(args.methods)}" +
                        (f" --per-object {args.per_object}" if args.per_object else "") +
-                       (f" --preset {args.preset}" if args.preset else "")}
+                       (f" --preset {args.preset}" if args.preset else "") +
+                       "".join(f" --checkpoint {r}={c}" for r, c in args.checkpoint)}
     suffix = f"_{args.preset}" if args.preset else ""
     out = args.out or RESULTS / f"perturbations_{args.dataset}_val{suffix}.json"
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
