@@ -154,6 +154,8 @@ RECIPES = {r.name: r for r in (
         Stage("from scratch", 6),
         Stage("the frog's pairs twice at a lower learning rate", 10,
               {**_FROG_TWICE, "lr": 3e-4}, keep="val"),
+        Stage("the same again (stage 2's val score still rose at its last epoch)", 6,
+              {**_FROG_TWICE, "lr": 3e-4}, keep="val"),
     )),
     Recipe("tudl/diff-rpmnet", "tudl-synth", {**_RPMNET, "mode": "diffusion"}, (
         Stage("from scratch", 6),
