@@ -1,6 +1,7 @@
 """Sensor and mask perturbations (minireg.data.perturb): each does what its name says."""
 
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -108,8 +109,9 @@ def test_draw_wide_covers_every_family_and_the_val_tables_sizes():
     sizes the val table measures (noise x2 and x3, masks by 2-3 px, 10% blobs, 2 mm steps) lie
     inside the drawn ranges."""
     rng = np.random.default_rng(0)
-    draws = [[label for label, _ in perturb.draw_wide(rng)] for _ in range(400)]
-    families = {perturb._family(label) for labels in draws for label in labels}
+    draws = [[f"{family} {size}" for family, size, _ in perturb.draw_wide(rng)]
+             for _ in range(400)]
+    families = {family for _ in range(400) for family, _, _ in perturb.draw_wide(rng)}
     assert families == {"mask eroded", "mask dilated", "mask shifted", "box occluder in the mask",
                         "missing blobs", "flying pixels", "depth noise", "flat noise",
                         "quantised"}
@@ -126,8 +128,8 @@ def test_widen_split_perturbs_each_image_its_own_way_and_reports_it(tiny_bop_see
     report = perturb.widen_split(tiny_bop_seed3, tmp_path / "wide", split, seed=1)
     saved = json.loads((tmp_path / "wide" / f"{split}_widened.json").read_text())
     assert report["images"] == len(saved["per_image"]) == 2
-    labels = [lb for image in saved["per_image"].values() for lb in image]
-    assert sum(report["applied"].values()) == len(labels)
+    drawn = [family for image in saved["per_image"].values() for family, _ in image]
+    assert report["applied"] == dict(sorted(Counter(drawn).items()))
     assert report["untouched"] == sum(not image for image in saved["per_image"].values())
     clean = build_pairs(tiny_bop_seed3, split=split, targets=None, progress=False)
     wide = build_pairs(tmp_path / "wide", split=split, targets=None, progress=False)

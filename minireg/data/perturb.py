@@ -15,6 +15,8 @@ The renders' own sensor model (:class:`~minireg.data.render.DepthNoise`): noise 
 
 import json
 import shutil
+from collections import Counter
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -173,37 +175,30 @@ def draw_wide(rng):
     """The perturbations one training image of a widened render gets, in the order they apply:
     each family with its own probability and a size drawn at random, so that an image gets none,
     one or several, and the val table's sizes (:data:`PERTURBATIONS`) lie inside the ranges.
-    Returns ``[(label, perturb)]``; the label names the family and its size."""
+    Returns ``[(family, size, perturb)]``: the family's name and the size drawn, in words."""
     out = []
     if rng.random() < 0.5:  # one mask error: a segmentation is rarely exact
         kind, px = int(rng.integers(3)), int(rng.integers(1, 4))
         name, make = (("eroded", eroded), ("dilated", dilated), ("shifted", shifted))[kind]
-        out.append((f"mask {name} {px} px", make(px)))
+        out.append((f"mask {name}", f"{px} px", make(px)))
     if rng.random() < 0.2:
-        out.append(("box occluder in the mask", box_occluder()))
+        out.append(("box occluder in the mask", "", box_occluder()))
     if rng.random() < 0.3:
         share = rng.uniform(0.02, 0.15)
-        out.append((f"missing blobs {share:.0%}", blobs(share)))
+        out.append(("missing blobs", f"{share:.0%}", blobs(share)))
     if rng.random() < 0.3:
         chance = rng.uniform(0.2, 0.8)
-        out.append((f"flying pixels {chance:.0%}", flying_pixels(probability=chance)))
+        out.append(("flying pixels", f"{chance:.0%}", flying_pixels(probability=chance)))
     if rng.random() < 0.6:
         k = rng.uniform(1.0, 3.5)
-        out.append((f"depth noise x{k:.1f}", noise_times(k)))
+        out.append(("depth noise", f"x{k:.1f}", noise_times(k)))
     if rng.random() < 0.2:
         sigma = rng.uniform(0.5, 3.0)
-        out.append((f"flat noise {sigma:.1f} mm", flat_noise(sigma)))
+        out.append(("flat noise", f"{sigma:.1f} mm", flat_noise(sigma)))
     if rng.random() < 0.3:
         step = float(rng.choice([1.0, 2.0]))
-        out.append((f"quantised {step:.0f} mm", quantised(step)))
+        out.append(("quantised", f"{step:.0f} mm", quantised(step)))
     return out
-
-
-def _family(label):
-    """``"depth noise x2.3"`` -> ``"depth noise"``, ``"mask eroded 2 px"`` -> ``"mask eroded"``: a
-    label without its size and unit."""
-    return " ".join(w for w in label.split()
-                    if not any(c.isdigit() for c in w) and w not in ("mm", "px"))
 
 
 def perturb_split(src_root, dst_root, split, name, seed=0, targets=None):
@@ -211,10 +206,8 @@ def perturb_split(src_root, dst_root, split, name, seed=0, targets=None):
     visible masks perturbed by ``PERTURBATIONS[name]`` (the full masks and annotations copied as
     they are); the root's camera, models and ``targets`` file are linked or copied beside it.
     Each image draws from ``(seed, scene, image)``. Returns ``dst_root``."""
-    if name not in PERTURBATIONS:
-        raise KeyError(f"no perturbation {name!r}; perturbations: {', '.join(PERTURBATIONS)}")
-    _copy_perturbed(src_root, dst_root, split, lambda rng: [(name, PERTURBATIONS[name])], seed,
-                    targets)
+    _copy_perturbed(src_root, dst_root, split, lambda rng: [(name, "", partial(perturb_image, name))],
+                    seed, targets)
     return Path(dst_root)
 
 
@@ -222,12 +215,9 @@ def widen_split(src_root, dst_root, split, seed=0, targets=None):
     """:func:`perturb_split` with each image's perturbations drawn by :func:`draw_wide` (a
     training render as varied as real sensors and masks). Returns the report: ``images``, and
     per family the number of images it was applied to (``applied``); it is also written to
-    ``dst_root/{split}_widened.json`` with each image's labels (``per_image``)."""
+    ``dst_root/{split}_widened.json`` with each image's perturbations and sizes (``per_image``)."""
     per_image = _copy_perturbed(src_root, dst_root, split, draw_wide, seed, targets)
-    applied = {}
-    for labels in per_image.values():
-        for label in labels:
-            applied[_family(label)] = applied.get(_family(label), 0) + 1
+    applied = Counter(family for drawn in per_image.values() for family, _ in drawn)
     report = {"images": len(per_image), "applied": dict(sorted(applied.items())),
               "untouched": sum(not labels for labels in per_image.values()), "seed": seed}
     (Path(dst_root) / f"{split}_widened.json").write_text(
@@ -236,8 +226,8 @@ def widen_split(src_root, dst_root, split, seed=0, targets=None):
 
 
 def _copy_perturbed(src_root, dst_root, split, draw, seed, targets):
-    """Write the perturbed copy; ``draw(rng)`` gives each image its ``[(label, perturb)]``.
-    Returns ``{"scene/image": [labels]}``."""
+    """Write the perturbed copy; ``draw(rng)`` gives each image its ``[(family, size, perturb)]``.
+    Returns ``{"scene/image": [[family, size], ...]}``."""
     src_root, dst_root = Path(src_root), Path(dst_root)
     camera = read_json(src_root / "camera.json")
     depth_scale = float(camera.get("depth_scale", 1.0))
@@ -262,12 +252,11 @@ def _copy_perturbed(src_root, dst_root, split, draw, seed, targets):
             masks = {g: read_mask(scene / "mask_visib" / f"{stem}_{g:06d}.png")
                      for g in range(len(gt))}
             rng = np.random.default_rng([seed, int(scene.name), image])
-            labels = []
-            for label, perturb in draw(rng):
+            drawn = draw(rng)
+            for _, _, perturb in drawn:
                 depth, masks = perturb(depth, masks, rng)
                 depth = np.clip(depth, 0.0, None)
-                labels.append(label)
-            applied[f"{scene.name}/{stem}"] = labels
+            applied[f"{scene.name}/{stem}"] = [[family, size] for family, size, _ in drawn]
             write_depth(out / "depth" / f"{stem}.png",
                         np.clip(np.round(depth / depth_scale), 0, 65535).astype(np.uint16))
             for g, mask in masks.items():
